@@ -1,0 +1,3 @@
+from icm3d_cli.cli.app import main
+
+main()

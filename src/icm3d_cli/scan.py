@@ -1,0 +1,112 @@
+"""The two value types that flow through icm3d: :class:`Scan` (what a file holds) and
+:class:`Segmentation` (what the method returns for it).
+
+Layouts (N = number of points, always in the order of the source file):
+
+- ``xyz``: ``(N, 3)`` float32 or float64, metres. Kept in the source's precision; processing code
+  calls :meth:`Scan.local_xyz` to work in float32 relative to :attr:`Scan.origin`.
+- ``rgb``: ``(N, 3)`` uint8 or ``None``.
+- ``semantic``: ``(N,)`` int32 class index, ``-1`` = unknown/ignored, or ``None``.
+- ``instance``: ``(N,)`` int32, ``0`` = no instance, ``1..K``, or ``None``.
+- ``extra``: any other per-point fields, name -> ``(N,)`` or ``(N, k)`` array, carried through untouched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Scan:
+    xyz: np.ndarray
+    rgb: np.ndarray | None = None
+    semantic: np.ndarray | None = None
+    instance: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    source: Path | None = None
+    class_names: list[str] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.xyz)
+        if self.xyz.ndim != 2 or self.xyz.shape[1] != 3:
+            raise ValueError(f"xyz must be (N, 3), got {self.xyz.shape}")
+        for name, arr in self.arrays().items():
+            if len(arr) != n:
+                raise ValueError(f"field {name!r} has {len(arr)} values for {n} points")
+
+    @property
+    def num_points(self) -> int:
+        return len(self.xyz)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every per-point array other than xyz, by name."""
+        out: dict[str, np.ndarray] = {}
+        if self.rgb is not None:
+            out["rgb"] = self.rgb
+        if self.semantic is not None:
+            out["semantic"] = self.semantic
+        if self.instance is not None:
+            out["instance"] = self.instance
+        out.update(self.extra)
+        return out
+
+    def finite_mask(self) -> np.ndarray:
+        """True for points whose three coordinates are finite."""
+        return np.isfinite(self.xyz).all(axis=1)
+
+    @property
+    def origin(self) -> np.ndarray:
+        """A float64 reference point (the minimum corner of the finite points), so that
+        ``xyz - origin`` fits float32 without losing precision even for georeferenced data."""
+        finite = self.xyz[self.finite_mask()]
+        if len(finite) == 0:
+            return np.zeros(3, dtype=np.float64)
+        return finite.min(axis=0).astype(np.float64)
+
+    def local_xyz(self) -> np.ndarray:
+        """Coordinates relative to :attr:`origin` as float32 (non-finite rows stay non-finite)."""
+        return (self.xyz.astype(np.float64) - self.origin).astype(np.float32)
+
+    def subset(self, index: np.ndarray) -> "Scan":
+        """The scan restricted to ``index`` (boolean mask or integer indices), fields kept."""
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return replace(
+            self,
+            xyz=self.xyz[index],
+            rgb=pick(self.rgb),
+            semantic=pick(self.semantic),
+            instance=pick(self.instance),
+            extra={k: v[index] for k, v in self.extra.items()},
+        )
+
+
+@dataclass(frozen=True)
+class InstanceInfo:
+    """One object found in a scan."""
+
+    id: int
+    class_id: int
+    score: float
+    num_points: int
+
+
+@dataclass
+class Segmentation:
+    """Per-point result of segmenting a scan, in the scan's point order.
+
+    ``instance`` (N,) int32 (0 = none), ``semantic`` (N,) int32 (-1 = unknown), ``score`` (N,)
+    float32 (the confidence of the point's instance, 0 where none), plus the instance table.
+    """
+
+    instance: np.ndarray
+    semantic: np.ndarray
+    score: np.ndarray
+    instances: list[InstanceInfo] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n = len(self.instance)
+        if len(self.semantic) != n or len(self.score) != n:
+            raise ValueError("instance, semantic and score must have one value per point")
