@@ -9,6 +9,7 @@ Layouts (N = number of points, always in the order of the source file):
 - ``semantic``: ``(N,)`` int32 class index, ``-1`` = unknown/ignored, or ``None``.
 - ``instance``: ``(N,)`` int32, ``0`` = no instance, ``1..K``, or ``None``.
 - ``extra``: any other per-point fields, name -> ``(N,)`` or ``(N, k)`` array, carried through untouched.
+- ``field_sources``: for ``rgb``/``semantic``/``instance``, the name the source file used.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ class Scan:
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     source: Path | None = None
     class_names: list[str] | None = None
+    # Where rgb/semantic/instance came from in the source file ("instance" -> "objectId"), so a
+    # writer can give the fields back their original names.
+    field_sources: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = len(self.xyz)

@@ -1,0 +1,56 @@
+"""The ``icm3d`` command: global options and the subcommands, one module each.
+
+Only typer and rich are imported here; each command imports torch/open3d inside its body, so
+``icm3d --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from icm3d_cli import __version__
+from icm3d_cli.cli import console
+from icm3d_cli.cli.console import EXIT_CODES_HELP
+from icm3d_cli.cli.convert import convert
+from icm3d_cli.cli.evaluate import evaluate
+from icm3d_cli.cli.export import export
+from icm3d_cli.cli.info import info
+from icm3d_cli.cli.segment import segment
+from icm3d_cli.cli.train import train
+
+app = typer.Typer(
+    name="icm3d",
+    help="Split 3D point clouds into object instances with ICM-3D (Chu et al., RA-L 2021).",
+    epilog=EXIT_CODES_HELP,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+for command in (segment, train, evaluate, export, info, convert):
+    app.command(epilog=EXIT_CODES_HELP)(command)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"icm3d {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="More log output, and tracebacks on errors.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only errors on stderr.")] = False,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")] = "auto",
+    threads: Annotated[int | None, typer.Option("--threads", help="CPU threads for the network (default: all cores).")] = None,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
+) -> None:
+    """Global options, placed before the subcommand: icm3d --quiet segment scans/."""
+    console.configure(verbose, quiet, device, threads)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,31 @@
+"""``icm3d convert``: one point-cloud file to another format, every field kept."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from icm3d_cli.cli.console import info, report_errors
+
+
+def convert(
+    source: Annotated[Path, typer.Argument(help="Input point cloud (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ).", show_default=False)],
+    target: Annotated[Path, typer.Argument(help="Output file: .ply, .npz or .pcd.", show_default=False)],
+    fmt: Annotated[str | None, typer.Option("--format", help="Read the input as this format instead of by suffix.")] = None,
+    fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME.")] = None,
+    ascii: Annotated[bool, typer.Option("--ascii", help="Write ASCII PLY/PCD instead of binary.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace TARGET if it exists.")] = False,
+) -> None:
+    """Convert a point cloud to PLY, NPZ or PCD.
+
+    Every point is kept, in order, with its colours, labels and extra fields, and the coordinates
+    keep their precision (double stays double).
+    """
+    with report_errors():
+        from icm3d_cli.io import read_scan, write_scan
+
+        scan = read_scan(source, fmt=fmt, fields=fields)
+        write_scan(target, scan, overwrite=overwrite, ascii=ascii)
+        info(f"wrote {target} ({scan.num_points:,} points)")

@@ -1,0 +1,77 @@
+"""``icm3d info``: what a point-cloud file holds (points, precision, extent, colours, labels, fields)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from icm3d_cli.cli.console import error_line, report_errors, stdout
+
+
+def describe(path: Path, fmt: str | None, fields: str | None) -> dict[str, Any]:
+    import numpy as np
+
+    from icm3d_cli.io import read_scan
+
+    scan = read_scan(path, fmt=fmt, fields=fields)
+    finite = scan.finite_mask()
+    pts = scan.xyz[finite]
+    row: dict[str, Any] = {
+        "file": str(path),
+        "points": scan.num_points,
+        "non_finite": int((~finite).sum()),
+        "precision": str(scan.xyz.dtype),
+        "bbox_min": pts.min(axis=0).tolist() if len(pts) else None,
+        "bbox_max": pts.max(axis=0).tolist() if len(pts) else None,
+        "colours": scan.rgb is not None,
+        "instances": int(len(np.unique(scan.instance[scan.instance > 0]))) if scan.instance is not None else None,
+        "semantic_classes": int(len(np.unique(scan.semantic[scan.semantic >= 0]))) if scan.semantic is not None else None,
+        "label_fields": dict(scan.field_sources),
+        "extra_fields": {k: str(v.dtype) for k, v in scan.extra.items()},
+    }
+    return row
+
+
+def info(
+    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ).", show_default=False)],
+    fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las) instead of by suffix.")] = None,
+    fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME (NAME may be a column number for NPY/TXT).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object per file on stdout instead of a table.")] = False,
+) -> None:
+    """Describe point-cloud files: points, coordinate precision, extent, colours, labels and fields.
+
+    A file that cannot be read is reported and skipped; the others are still described.
+    """
+    rows, failures, last_code = [], 0, 0
+    for path in inputs:
+        try:
+            with report_errors():
+                rows.append(describe(path, fmt, fields))
+        except typer.Exit as e:
+            failures, last_code = failures + 1, e.exit_code
+    if as_json:
+        for row in rows:
+            stdout.print(json.dumps(row), markup=False)
+    elif rows:
+        from rich.table import Table
+
+        table = Table("file", "points", "precision", "extent (m)", "colours", "instances", "classes", "other fields")
+        for r in rows:
+            extent = "-" if r["bbox_min"] is None else " x ".join(f"{b - a:.2f}" for a, b in zip(r["bbox_min"], r["bbox_max"]))
+            table.add_row(
+                r["file"], f"{r['points']:,}" + (f" ({r['non_finite']} non-finite)" if r["non_finite"] else ""),
+                r["precision"], extent, "yes" if r["colours"] else "no",
+                "-" if r["instances"] is None else str(r["instances"]),
+                "-" if r["semantic_classes"] is None else str(r["semantic_classes"]),
+                ", ".join(r["extra_fields"]) or "-",
+            )
+        stdout.print(table)
+    if failures:
+        if rows:
+            error_line(f"{failures} of {len(inputs)} files could not be read")
+            raise typer.Exit(1)
+        raise typer.Exit(last_code)
+

@@ -1,0 +1,229 @@
+"""Turning a file's named per-point columns into a :class:`~icm3d_cli.scan.Scan`, and back.
+
+Every reader produces an ordered ``{name: 1-D array}`` of the file's columns; every writer consumes
+one. The mapping rules live here once: which names are coordinates, colours and labels (with the
+aliases that other tools write), how colours are normalised to uint8, and how labels become int32.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.scan import Scan, Segmentation
+
+log = logging.getLogger("icm3d")
+
+LABEL_KINDS = ("instance", "semantic")
+
+# Lower-case aliases, in order of preference. CloudCompare writes scalar fields as "scalar_<Name>".
+INSTANCE_ALIASES = (
+    "instance", "instance_id", "instanceid", "instance_label", "ins", "ins_label",
+    "objectid", "object_id", "scalar_instance", "scalar_instance_id", "scalar_objectid",
+)
+SEMANTIC_ALIASES = (
+    "semantic", "semantic_id", "semantic_label", "sem", "sem_label", "label", "class",
+    "class_id", "category_id", "scalar_semantic", "scalar_label", "scalar_class",
+)
+COLOUR_TRIPLES = (
+    ("red", "green", "blue"),
+    ("r", "g", "b"),
+    ("diffuse_red", "diffuse_green", "diffuse_blue"),
+)
+OUTPUT_LABELS = ("instance", "semantic", "score")
+
+
+@dataclass(frozen=True)
+class FieldMap:
+    """User overrides of which column holds a label: ``--fields instance=NAME,semantic=NAME``.
+
+    A NAME that is a number means a column index (for NPY and header-less text files).
+    """
+
+    instance: str | None = None
+    semantic: str | None = None
+
+    @classmethod
+    def parse(cls, text: str | None) -> "FieldMap":
+        if not text:
+            return cls()
+        values: dict[str, str] = {}
+        for part in text.split(","):
+            key, sep, name = part.partition("=")
+            key, name = key.strip().lower(), name.strip()
+            if not sep or not name:
+                raise UsageError(f"--fields: expected KIND=NAME, got {part!r}")
+            if key not in LABEL_KINDS:
+                raise UsageError(f"--fields: unknown kind {key!r} (use instance= or semantic=)")
+            values[key] = name
+        return cls(**values)
+
+    def get(self, kind: str) -> str | None:
+        return getattr(self, kind)
+
+
+def column_name(index: int) -> str:
+    """Name of an unnamed column (NPY, header-less text): ``c<index>``."""
+    return f"c{index}"
+
+
+def _find(columns: Mapping[str, np.ndarray], names: tuple[str, ...]) -> str | None:
+    lower = {k.lower(): k for k in columns}
+    for name in names:
+        if name in lower:
+            return lower[name]
+    return None
+
+
+def _resolve_override(columns: Mapping[str, np.ndarray], name: str, kind: str, path: Path | None) -> str:
+    if name in columns:
+        return name
+    if name.isdigit() and column_name(int(name)) in columns:
+        return column_name(int(name))
+    lower = {k.lower(): k for k in columns}
+    if name.lower() in lower:
+        return lower[name.lower()]
+    raise InputError(
+        f"--fields {kind}={name}: no such field (fields: {', '.join(columns)})", path
+    )
+
+
+def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
+    """Colours of any common encoding as uint8 0-255: uint8 as is, 16-bit scaled down (unless all
+    values already fit 8 bits), floats in 0-1 scaled up, other floats clipped to 0-255."""
+    if rgb.dtype == np.uint8:
+        return rgb
+    if np.issubdtype(rgb.dtype, np.integer):
+        if rgb.size and rgb.max() > 255:
+            return (rgb.astype(np.uint32) >> 8).astype(np.uint8)
+        return np.clip(rgb, 0, 255).astype(np.uint8)
+    values = np.nan_to_num(rgb.astype(np.float64))
+    if values.size and values.max() <= 1.0:
+        values = values * 255.0
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
+def to_int32_labels(values: np.ndarray, name: str, path: Path | None) -> np.ndarray:
+    """Labels as int32; floats (as CloudCompare stores scalar fields) must hold whole numbers."""
+    if np.issubdtype(values.dtype, np.integer):
+        if values.size and (values.max() > np.iinfo(np.int32).max or values.min() < np.iinfo(np.int32).min):
+            raise InputError(f"label field {name!r} has values outside int32", path)
+        return values.astype(np.int32)
+    if np.issubdtype(values.dtype, np.floating):
+        if not np.all(np.isfinite(values)) or not np.all(values == np.round(values)):
+            raise InputError(f"label field {name!r} holds non-integer values", path)
+        return values.astype(np.int32)
+    raise InputError(f"label field {name!r} has unsupported type {values.dtype}", path)
+
+
+def scan_from_columns(
+    columns: Mapping[str, np.ndarray],
+    path: Path | None,
+    fields: FieldMap | None = None,
+    xyz_names: tuple[str, str, str] = ("x", "y", "z"),
+    class_names: list[str] | None = None,
+) -> Scan:
+    """Build a Scan from a file's named columns (validated: equal lengths, non-empty, xyz present)."""
+    fields = fields or FieldMap()
+    columns = dict(columns)
+    lengths = {name: len(v) for name, v in columns.items()}
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k}={n}" for k, n in lengths.items())
+        raise InputError(f"per-point fields have unequal lengths ({detail})", path)
+    found = [_find(columns, (n,)) for n in xyz_names]
+    if any(n is None for n in found):
+        raise InputError(f"no coordinates: expected fields {'/'.join(xyz_names)}, got {', '.join(columns)}", path)
+    xyz_cols = [columns.pop(n) for n in found]  # type: ignore[arg-type]
+    dtype = np.float64 if any(c.dtype == np.float64 for c in xyz_cols) else np.float32
+    if not all(np.issubdtype(c.dtype, np.number) for c in xyz_cols):
+        raise InputError("coordinates are not numeric", path)
+    xyz = np.stack([c.astype(dtype, copy=False) for c in xyz_cols], axis=1)
+    if len(xyz) == 0:
+        raise InputError("the cloud has no points", path)
+
+    sources: dict[str, str] = {}
+    rgb = None
+    for triple in COLOUR_TRIPLES:
+        names = [_find(columns, (n,)) for n in triple]
+        if all(names):
+            rgb = to_uint8_colours(np.stack([columns.pop(n) for n in names], axis=1))  # type: ignore[arg-type]
+            sources["rgb"] = ",".join(names)  # type: ignore[arg-type]
+            break
+
+    labels: dict[str, np.ndarray] = {}
+    for kind, aliases in (("instance", INSTANCE_ALIASES), ("semantic", SEMANTIC_ALIASES)):
+        override = fields.get(kind)
+        name = _resolve_override(columns, override, kind, path) if override else _find(columns, aliases)
+        if name is not None:
+            labels[kind] = to_int32_labels(columns.pop(name), name, path)
+            sources[kind] = name
+
+    bad = int((~np.isfinite(xyz).all(axis=1)).sum())
+    if bad:
+        log.warning(
+            "%s: %d of %d points have non-finite coordinates; they are kept and left unlabelled",
+            path or "input", bad, len(xyz),
+        )
+    return Scan(
+        xyz=xyz,
+        rgb=rgb,
+        semantic=labels.get("semantic"),
+        instance=labels.get("instance"),
+        extra=columns,
+        source=path,
+        class_names=class_names,
+        field_sources=sources,
+    )
+
+
+def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict[str, np.ndarray]:
+    """The ordered 1-D columns to write: x, y, z (source precision), red/green/blue (uint8), the
+    scan's own labels under their source names, its extra fields, then — with a segmentation —
+    ``instance`` (int32), ``semantic`` (int32), ``score`` (float32).
+
+    When a segmentation is added, input fields whose names collide with the three output labels
+    are renamed: labels to ``gt_<name>``, other fields to ``input_<name>``. Multi-column extras
+    stay ``(N, k)`` here; formats with scalar fields only split them with :func:`scalar_columns`.
+    """
+    taken = set(OUTPUT_LABELS) if segmentation is not None else set()
+    out: dict[str, np.ndarray] = {}
+
+    def put(name: str, values: np.ndarray, prefix: str) -> None:
+        while name.lower() in taken or name in out:
+            name = f"{prefix}{name}"
+        out[name] = values
+
+    out["x"], out["y"], out["z"] = scan.xyz[:, 0], scan.xyz[:, 1], scan.xyz[:, 2]
+    if scan.rgb is not None:
+        out["red"], out["green"], out["blue"] = (scan.rgb[:, i].astype(np.uint8) for i in range(3))
+    for kind in LABEL_KINDS:
+        values = getattr(scan, kind)
+        if values is not None:
+            put(scan.field_sources.get(kind, kind), values.astype(np.int32), "gt_")
+    for name, values in scan.extra.items():
+        put(name, values, "input_")
+    if segmentation is not None:
+        n = scan.num_points
+        if len(segmentation.instance) != n:
+            raise ValueError(f"segmentation has {len(segmentation.instance)} points, scan has {n}")
+        out["instance"] = segmentation.instance.astype(np.int32)
+        out["semantic"] = segmentation.semantic.astype(np.int32)
+        out["score"] = segmentation.score.astype(np.float32)
+    return out
+
+
+def scalar_columns(columns: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Split ``(N, k)`` columns into ``<name>_0 .. <name>_{k-1}`` for formats of scalar fields."""
+    out: dict[str, np.ndarray] = {}
+    for name, values in columns.items():
+        if values.ndim == 1:
+            out[name] = values
+        else:
+            for j in range(values.shape[1]):
+                out[f"{name}_{j}"] = values[:, j]
+    return out

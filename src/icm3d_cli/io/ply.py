@@ -1,0 +1,64 @@
+"""PLY (ascii, binary little/big endian) through plyfile. Meshes: the vertices are the points."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from icm3d_cli.errors import InputError
+from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns
+from icm3d_cli.scan import Scan
+
+# numpy kinds PLY can store; 64-bit integers and bools are narrowed on write.
+_PLY_SAFE = {np.dtype(t) for t in ("i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8")}
+
+
+def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
+    from plyfile import PlyData, PlyParseError
+
+    try:
+        with open(path, "rb") as f:
+            ply = PlyData.read(f)
+    except PlyParseError as e:
+        raise InputError(f"malformed PLY ({e})", path) from e
+    except (ValueError, EOFError, IndexError, UnicodeDecodeError, KeyError) as e:
+        raise InputError(f"truncated or malformed PLY ({e})", path) from e
+    if "vertex" not in ply:
+        raise InputError("PLY has no vertex element", path)
+    vertex = ply["vertex"]
+    columns: dict[str, np.ndarray] = {}
+    for prop in vertex.properties:
+        values = vertex.data[prop.name]
+        if values.dtype == object:  # list property: not per-point scalar data
+            continue
+        columns[prop.name] = np.ascontiguousarray(values).astype(values.dtype.newbyteorder("="))
+    return scan_from_columns(columns, path, fields)
+
+
+def _ply_dtype(values: np.ndarray) -> np.ndarray:
+    """Values in a type PLY can hold (int64 -> int32 when it fits, else float64; bool -> uint8)."""
+    if values.dtype in _PLY_SAFE:
+        return values
+    if values.dtype == np.bool_:
+        return values.astype(np.uint8)
+    if np.issubdtype(values.dtype, np.integer):
+        info = np.iinfo(np.int32)
+        if values.size == 0 or (values.min() >= info.min and values.max() <= info.max):
+            return values.astype(np.int32)
+        return values.astype(np.float64)
+    if np.issubdtype(values.dtype, np.floating):
+        return values.astype(np.float32 if values.dtype.itemsize <= 4 else np.float64)
+    raise TypeError(f"cannot store {values.dtype} in PLY")
+
+
+def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -> None:
+    from plyfile import PlyData, PlyElement
+
+    converted = {name: _ply_dtype(np.asarray(v)) for name, v in scalar_columns(columns).items()}
+    n = len(next(iter(converted.values())))
+    record = np.empty(n, dtype=[(name, v.dtype.newbyteorder("<")) for name, v in converted.items()])
+    for name, values in converted.items():
+        record[name] = values
+    element = PlyElement.describe(record, "vertex")
+    PlyData([element], text=ascii, byte_order="<", comments=["written by icm3d"]).write(str(path))

@@ -1,0 +1,72 @@
+"""Delimited text: TXT / XYZ / PTS / CSV, whitespace- or comma-separated columns.
+
+An optional header line names the columns (``x,y,z,red,green,blue,instance``; ``//X Y Z`` and
+``# x y z`` as other tools write them). Without one, columns are x, y, z, then r, g, b when there
+are at least six (S3DIS's ``x y z r g b``), then ``c6``, ``c7``, ... (use ``--fields``). A first
+line holding a single integer (a point count, as in PTS files) is skipped. Coordinates are read as
+float64: text carries any precision.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from icm3d_cli.errors import InputError
+from icm3d_cli.io.fields import FieldMap, column_name, scan_from_columns
+from icm3d_cli.scan import Scan
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+def _split(line: str, delimiter: str | None) -> list[str]:
+    return [t.strip() for t in line.split(delimiter)] if delimiter else line.split()
+
+
+def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
+    try:
+        with open(path, encoding="utf-8", errors="strict") as f:
+            lines = [f.readline() for _ in range(3)]
+    except UnicodeDecodeError as e:
+        raise InputError("not a text point cloud (binary content)", path) from e
+    lines = [ln for ln in lines if ln.strip()]
+    if not lines:
+        raise InputError("the cloud has no points", path)
+    delimiter = "," if "," in lines[-1] else None
+    skip = 0
+    names: list[str] | None = None
+    first = lines[0].strip().lstrip("/#").strip()
+    tokens = _split(first, delimiter)
+    if len(tokens) == 1 and tokens[0].isdigit() and len(lines) > 1:
+        skip = 1  # point count line
+    elif not all(_is_number(t) for t in tokens):
+        names = [t.strip().strip('"') for t in tokens]
+        skip = 1
+    try:
+        table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as e:
+        raise InputError(f"malformed text cloud ({e})", path) from e
+    if table.shape[0] == 0:
+        raise InputError("the cloud has no points", path)
+    if names is not None:
+        if len(names) != table.shape[1]:
+            raise InputError(f"header names {len(names)} columns, rows have {table.shape[1]}", path)
+        columns = {name: table[:, j] for j, name in enumerate(names)}
+        return scan_from_columns(columns, path, fields, xyz_names=("x", "y", "z"))
+    if table.shape[1] < 3:
+        raise InputError(f"expected at least 3 columns (x y z), got {table.shape[1]}", path)
+    columns = {"x": table[:, 0], "y": table[:, 1], "z": table[:, 2]}
+    start = 3
+    if table.shape[1] >= 6:
+        columns.update(red=table[:, 3], green=table[:, 4], blue=table[:, 5])
+        start = 6
+    for j in range(start, table.shape[1]):
+        columns[column_name(j)] = table[:, j]
+    return scan_from_columns(columns, path, fields)

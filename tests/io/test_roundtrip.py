@@ -1,0 +1,265 @@
+"""Every format: points, colours, labels and extra fields survive exactly, in order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from plyfile import PlyData, PlyElement
+
+from icm3d_cli.io import read_scan, write_scan
+from icm3d_cli.scan import Scan, Segmentation
+from tests.conftest import make_scan
+
+
+def assert_same(a: Scan, b: Scan, extra: bool = True) -> None:
+    assert a.xyz.dtype == b.xyz.dtype
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.instance, b.instance)
+    np.testing.assert_array_equal(a.semantic, b.semantic)
+    if extra:
+        assert set(a.extra) == set(b.extra)
+        for k in a.extra:
+            np.testing.assert_array_equal(a.extra[k], b.extra[k])
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".npz", ".pcd"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("ascii", [False, True])
+def test_write_read_roundtrip(tmp_path, suffix, dtype, ascii):
+    if ascii and suffix == ".npz":
+        pytest.skip("NPZ has no ASCII form")
+    scan = make_scan(dtype=dtype)
+    path = write_scan(tmp_path / f"s{suffix}", scan, ascii=ascii)
+    back = read_scan(path)
+    if suffix == ".pcd":
+        assert back.xyz.dtype == scan.xyz.dtype
+        if ascii and dtype == np.float64:
+            # Open3D writes ASCII PCD with 10 significant digits: exact for float32, not for double.
+            np.testing.assert_allclose(back.xyz, scan.xyz, rtol=1e-9, atol=0)
+        else:
+            np.testing.assert_array_equal(back.xyz, scan.xyz)
+        np.testing.assert_array_equal(back.rgb, scan.rgb)
+        np.testing.assert_array_equal(back.instance, scan.instance)
+        np.testing.assert_array_equal(back.semantic, scan.semantic)
+        for k, v in scan.extra.items():
+            np.testing.assert_array_equal(back.extra[k], v)
+    else:
+        assert_same(scan, back)
+
+
+def test_georeferenced_double_keeps_centimetres(tmp_path):
+    scan = make_scan(dtype=np.float64)
+    scan.xyz[:] += [512_345.678, 5_432_109.876, 250.0]
+    back = read_scan(write_scan(tmp_path / "geo.ply", scan))
+    assert back.xyz.dtype == np.float64
+    np.testing.assert_array_equal(back.xyz, scan.xyz)
+    assert np.abs(back.local_xyz().astype(np.float64) + back.origin - scan.xyz).max() < 1e-3
+
+
+def _ply(tmp_path, props, byte_order="<", text=False, name="in.ply", element="vertex"):
+    n = len(next(iter(props.values())))
+    rec = np.empty(n, dtype=[(k, v.dtype) for k, v in props.items()])
+    for k, v in props.items():
+        rec[k] = v
+    path = tmp_path / name
+    PlyData([PlyElement.describe(rec, element)], text=text, byte_order=byte_order).write(str(path))
+    return path
+
+
+@pytest.mark.parametrize("byte_order,text", [("<", False), (">", False), ("=", True)])
+def test_ply_endianness_and_ascii(tmp_path, byte_order, text):
+    rng = np.random.default_rng(1)
+    xyz = rng.random((50, 3))
+    path = _ply(tmp_path, {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
+                           "instance": np.arange(50, dtype=np.int32), "nx": rng.random(50).astype(np.float32)},
+                byte_order=byte_order, text=text)
+    scan = read_scan(path)
+    np.testing.assert_array_equal(scan.xyz, xyz)
+    np.testing.assert_array_equal(scan.instance, np.arange(50))
+    assert scan.xyz.dtype == np.float64 and "nx" in scan.extra
+
+
+@pytest.mark.parametrize("names", [("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue")])
+def test_ply_colour_aliases(tmp_path, names):
+    rgb = np.random.default_rng(2).integers(0, 256, (30, 3), dtype=np.uint8)
+    props = {"x": np.zeros(30, "f4"), "y": np.zeros(30, "f4"), "z": np.arange(30, dtype="f4")}
+    props.update({n: rgb[:, i] for i, n in enumerate(names)})
+    np.testing.assert_array_equal(read_scan(_ply(tmp_path, props)).rgb, rgb)
+
+
+def test_ply_float_colours_0_1(tmp_path):
+    rgb = np.array([[0.0, 0.5, 1.0], [1.0, 0.0, 0.25]], dtype=np.float32)
+    props = {"x": np.zeros(2, "f4"), "y": np.zeros(2, "f4"), "z": np.zeros(2, "f4"),
+             "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]}
+    np.testing.assert_array_equal(read_scan(_ply(tmp_path, props)).rgb, [[0, 128, 255], [255, 0, 64]])
+
+
+@pytest.mark.parametrize("inst,sem", [("instance_id", "label"), ("objectId", "class"),
+                                      ("scalar_instance", "scalar_label")])
+def test_ply_label_aliases(tmp_path, inst, sem):
+    n = 20
+    props = {"x": np.zeros(n, "f4"), "y": np.zeros(n, "f4"), "z": np.arange(n, dtype="f4"),
+             inst: np.arange(n, dtype="f4" if inst.startswith("scalar") else "i4"),
+             sem: (np.arange(n) % 3).astype("f4" if sem.startswith("scalar") else "u1")}
+    scan = read_scan(_ply(tmp_path, props))
+    assert scan.instance.dtype == np.int32 and scan.semantic.dtype == np.int32
+    np.testing.assert_array_equal(scan.instance, np.arange(n))
+    np.testing.assert_array_equal(scan.semantic, np.arange(n) % 3)
+    assert scan.field_sources["instance"] == inst
+    # written back under the same names
+    back = PlyData.read(str(write_scan(tmp_path / "out.ply", scan)))
+    assert inst in back["vertex"].data.dtype.names and sem in back["vertex"].data.dtype.names
+
+
+def test_fields_override(tmp_path):
+    n = 10
+    props = {"x": np.zeros(n, "f4"), "y": np.zeros(n, "f4"), "z": np.zeros(n, "f4"),
+             "seg": np.arange(n, dtype="i4"), "cls": np.full(n, 4, dtype="i4")}
+    scan = read_scan(_ply(tmp_path, props), fields="instance=seg,semantic=cls")
+    np.testing.assert_array_equal(scan.instance, np.arange(n))
+    np.testing.assert_array_equal(scan.semantic, np.full(n, 4))
+    assert scan.extra == {}
+
+
+def test_ply_mesh_uses_vertices(tmp_path):
+    from plyfile import PlyData, PlyElement
+
+    v = np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0)], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    f = np.array([([0, 1, 2],)], dtype=[("vertex_indices", "i4", (3,))])
+    path = tmp_path / "mesh.ply"
+    PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")]).write(str(path))
+    assert read_scan(path).num_points == 3
+
+
+def test_segmentation_labels_added_and_input_kept(tmp_path, scan):
+    n = scan.num_points
+    seg = Segmentation(instance=np.arange(n, dtype=np.int32) % 5, semantic=np.full(n, 2, np.int32),
+                       score=np.linspace(0, 1, n).astype(np.float32))
+    data = PlyData.read(str(write_scan(tmp_path / "x.icm3d.ply", scan, seg)))["vertex"].data
+    assert data.dtype["instance"] == np.dtype("<i4") and data.dtype["semantic"] == np.dtype("<i4")
+    assert data.dtype["score"] == np.dtype("<f4")
+    np.testing.assert_array_equal(data["instance"], seg.instance)
+    np.testing.assert_array_equal(data["gt_instance"], scan.instance)  # ground truth kept, renamed
+    np.testing.assert_array_equal(data["gt_semantic"], scan.semantic)
+    np.testing.assert_array_equal(data["intensity"], scan.extra["intensity"])
+    np.testing.assert_array_equal(data["x"], scan.xyz[:, 0])
+
+
+def test_npy_layouts(tmp_path):
+    rng = np.random.default_rng(3)
+    xyz = rng.random((40, 3)).astype(np.float32)
+    np.save(tmp_path / "a.npy", xyz)
+    np.testing.assert_array_equal(read_scan(tmp_path / "a.npy").xyz, xyz)
+    rgb = rng.integers(0, 256, (40, 3))
+    np.save(tmp_path / "b.npy", np.hstack([xyz, rgb]).astype(np.float32))
+    np.testing.assert_array_equal(read_scan(tmp_path / "b.npy").rgb, rgb)
+    np.save(tmp_path / "c.npy", np.hstack([xyz, rgb / 255.0]).astype(np.float64))
+    np.testing.assert_array_equal(read_scan(tmp_path / "c.npy").rgb, rgb)
+    sem, ins = rng.integers(0, 13, 40), rng.integers(1, 9, 40)
+    np.save(tmp_path / "d.npy", np.hstack([xyz, rgb, sem[:, None], ins[:, None]]).astype(np.float32))
+    scan = read_scan(tmp_path / "d.npy", fields="semantic=6,instance=7")
+    np.testing.assert_array_equal(scan.semantic, sem)
+    np.testing.assert_array_equal(scan.instance, ins)
+    assert read_scan(tmp_path / "d.npy").extra.keys() == {"c6", "c7"}
+
+
+def test_npz_named_arrays(tmp_path):
+    rng = np.random.default_rng(4)
+    xyz, rgb = rng.random((25, 3)), rng.integers(0, 256, (25, 3), dtype=np.uint8)
+    normals = rng.random((25, 3)).astype(np.float32)
+    np.savez(tmp_path / "a.npz", coord=xyz, color=rgb, instance=np.arange(25), label=np.ones(25, int),
+             normals=normals, class_names=np.array(["wall", "floor"]))
+    scan = read_scan(tmp_path / "a.npz")
+    np.testing.assert_array_equal(scan.xyz, xyz)
+    np.testing.assert_array_equal(scan.rgb, rgb)
+    np.testing.assert_array_equal(scan.instance, np.arange(25))
+    np.testing.assert_array_equal(scan.semantic, np.ones(25))
+    np.testing.assert_array_equal(scan.extra["normals"], normals)
+    assert scan.class_names == ["wall", "floor"]
+    back = read_scan(write_scan(tmp_path / "b.npz", scan))
+    assert_same(scan, back)
+    assert back.class_names == ["wall", "floor"]
+
+
+@pytest.mark.parametrize("style", ["s3dis", "csv_header", "xyz_only", "pts_count", "header_hash"])
+def test_text_layouts(tmp_path, style):
+    rng = np.random.default_rng(5)
+    xyz = np.round(rng.random((30, 3)) * 10, 6)
+    rgb = rng.integers(0, 256, (30, 3))
+    ins = rng.integers(1, 5, 30)
+    path = tmp_path / "t.txt"
+    if style == "s3dis":
+        np.savetxt(path, np.hstack([xyz, rgb]), fmt=["%.6f"] * 3 + ["%d"] * 3)
+    elif style == "csv_header":
+        path = tmp_path / "t.csv"
+        np.savetxt(path, np.hstack([xyz, rgb, ins[:, None]]), delimiter=",", header="x,y,z,red,green,blue,instance",
+                   comments="", fmt=["%.6f"] * 3 + ["%d"] * 4)
+    elif style == "xyz_only":
+        path = tmp_path / "t.xyz"
+        np.savetxt(path, xyz, fmt="%.6f")
+    elif style == "pts_count":
+        path = tmp_path / "t.pts"
+        np.savetxt(path, np.hstack([xyz, rgb]), fmt=["%.6f"] * 3 + ["%d"] * 3, header="30", comments="")
+    else:
+        np.savetxt(path, np.hstack([xyz, rgb]), fmt=["%.6f"] * 3 + ["%d"] * 3, header="//X Y Z R G B", comments="")
+    scan = read_scan(path)
+    assert scan.xyz.dtype == np.float64
+    np.testing.assert_allclose(scan.xyz, xyz, rtol=0, atol=1e-9)
+    if style != "xyz_only":
+        np.testing.assert_array_equal(scan.rgb, rgb)
+    if style == "csv_header":
+        np.testing.assert_array_equal(scan.instance, ins)
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_las_roundtrip_through_reader(tmp_path, suffix):
+    laspy = pytest.importorskip("laspy")
+    rng = np.random.default_rng(6)
+    n = 100
+    header = laspy.LasHeader(point_format=3, version="1.4")
+    header.offsets = [500_000.0, 5_400_000.0, 0.0]
+    header.scales = [0.001, 0.001, 0.001]
+    header.add_extra_dim(laspy.ExtraBytesParams(name="instance", type=np.int32))
+    las = laspy.LasData(header)
+    xyz = np.round(rng.random((n, 3)) * 100, 3) + [500_000.0, 5_400_000.0, 0.0]
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    rgb16 = (rng.integers(0, 256, (n, 3)) * 257).astype(np.uint16)
+    las.red, las.green, las.blue = rgb16.T
+    las.classification = rng.integers(0, 10, n).astype(np.uint8)
+    las.instance = np.arange(n, dtype=np.int32)
+    las.write(str(tmp_path / f"a{suffix}"))
+    scan = read_scan(tmp_path / f"a{suffix}", fields="semantic=classification")
+    assert scan.xyz.dtype == np.float64
+    np.testing.assert_allclose(scan.xyz, xyz, atol=5e-4, rtol=0)  # the file's 1 mm scale
+    np.testing.assert_array_equal(scan.rgb, rgb16 // 257)
+    np.testing.assert_array_equal(scan.instance, np.arange(n))
+    np.testing.assert_array_equal(scan.semantic, np.asarray(las.classification))
+    assert "intensity" in scan.extra
+    # LAS becomes double PLY
+    back = read_scan(write_scan(tmp_path / "a.ply", scan))
+    assert back.xyz.dtype == np.float64
+    np.testing.assert_array_equal(back.xyz, scan.xyz)
+
+
+@pytest.mark.parametrize("data", ["ascii", "binary", "binary_compressed"])
+def test_pcd_variants_read(tmp_path, data):
+    scan = make_scan(n=64, labels=True, extra=False)
+    write_scan(tmp_path / "a.pcd", scan, ascii=(data == "ascii"))
+    if data == "binary_compressed":
+        import open3d as o3d
+
+        cloud = o3d.t.io.read_point_cloud(str(tmp_path / "a.pcd"))
+        o3d.t.io.write_point_cloud(str(tmp_path / "a.pcd"), cloud, compressed=True)
+        assert b"binary_compressed" in (tmp_path / "a.pcd").read_bytes()[:400]
+    back = read_scan(tmp_path / "a.pcd")
+    np.testing.assert_array_equal(back.xyz, scan.xyz)
+    np.testing.assert_array_equal(back.rgb, scan.rgb)
+    np.testing.assert_array_equal(back.instance, scan.instance)
+
+
+def test_format_override(tmp_path, scan):
+    path = write_scan(tmp_path / "a.ply", scan)
+    renamed = tmp_path / "a.dat"
+    path.rename(renamed)
+    assert read_scan(renamed, fmt="ply").num_points == scan.num_points
