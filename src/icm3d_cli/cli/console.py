@@ -52,13 +52,21 @@ def configure(verbose: bool, quiet: bool, device: str, threads: int | None) -> N
     _setup_logging()
 
 
-def _setup_logging() -> None:
-    from rich.logging import RichHandler
+class _LineHandler(logging.Handler):
+    """Log records as single unwrapped lines on the stderr console: ``warning: <message>``."""
 
+    STYLES = {"WARNING": "yellow", "ERROR": "red", "CRITICAL": "red"}
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = record.levelname
+        prefix = "" if level == "INFO" else f"{level.lower()}: "
+        stderr.print(prefix + record.getMessage(), style=self.STYLES.get(level), markup=False)
+
+
+def _setup_logging() -> None:
     log = logging.getLogger("icm3d")
     log.handlers.clear()
-    handler = RichHandler(console=stderr, show_time=False, show_path=False, markup=False)
-    log.addHandler(handler)
+    log.addHandler(_LineHandler())
     log.setLevel(logging.DEBUG if settings.verbose else logging.ERROR if settings.quiet else logging.INFO)
     log.propagate = False
 

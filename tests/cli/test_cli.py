@@ -1,0 +1,150 @@
+"""The CLI through Typer's CliRunner, and once through a real subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from icm3d_cli import __version__
+from icm3d_cli.cli.app import app
+from icm3d_cli.io import read_scan, write_scan
+from tests.conftest import make_scan
+
+runner = CliRunner()
+COMMANDS = ["segment", "train", "evaluate", "export", "info", "convert"]
+
+
+def run(*args: str):
+    return runner.invoke(app, list(args))
+
+
+def test_version():
+    result = run("--version")
+    assert result.exit_code == 0 and result.stdout.strip() == f"icm3d {__version__}"
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help_names_options_and_exit_codes(command):
+    result = run(*([command] if command else []), "--help")
+    assert result.exit_code == 0
+    assert "Exit codes" in result.stdout and "incompatible model" in result.stdout
+    assert "--" in result.stdout  # options are listed
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["segment", "x.ply"],
+        ["train", "--data", "synthetic:indoor", "-o", "run"],
+        ["evaluate", "p.ply", "--gt", "g.ply"],
+        ["export", "x.ply", "--to", "las"],
+    ],
+)
+def test_unbuilt_commands_say_so_and_exit_2(args, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = run(*args)
+    assert result.exit_code == 2
+    assert "not built yet" in result.stderr
+    assert result.stdout == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_global_options_exit_2():
+    assert run("--device", "gpu", "info", "x.ply").exit_code == 2
+    assert run("--threads", "0", "info", "x.ply").exit_code == 2
+    assert run("no-such-command").exit_code == 2
+
+
+def test_info_table_and_json(tmp_path):
+    path = write_scan(tmp_path / "a.ply", make_scan(n=123))
+    table = run("info", str(path))
+    assert table.exit_code == 0 and "123" in table.stdout
+    result = run("info", "--json", str(path))
+    row = json.loads(result.stdout)
+    assert row["points"] == 123 and row["colours"] is True and row["precision"] == "float32"
+    assert row["label_fields"]["instance"] == "instance"
+
+
+def test_info_bad_file_one_line_exit_3(tmp_path):
+    (tmp_path / "bad.ply").write_text("not a ply\n")
+    result = run("info", str(tmp_path / "bad.ply"))
+    assert result.exit_code == 3
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "bad.ply" in lines[0]
+    assert "Traceback" not in result.stderr
+
+
+def test_info_batch_goes_on_past_bad_file(tmp_path):
+    good = write_scan(tmp_path / "good.ply", make_scan(n=10))
+    (tmp_path / "bad.pcd").write_text("garbage")
+    result = run("info", "--json", str(tmp_path / "bad.pcd"), str(good))
+    assert result.exit_code == 1
+    assert json.loads(result.stdout)["file"] == str(good)
+    assert "bad.pcd" in result.stderr
+
+
+def test_verbose_shows_traceback(tmp_path):
+    (tmp_path / "bad.ply").write_text("not a ply\n")
+    result = run("--verbose", "info", str(tmp_path / "bad.ply"))
+    assert result.exit_code == 3 and "Traceback" in result.stderr
+
+
+@pytest.mark.parametrize("target", ["b.ply", "b.npz", "b.pcd"])
+def test_convert_keeps_everything(tmp_path, target):
+    scan = make_scan(n=77, dtype=np.float64)
+    source = write_scan(tmp_path / "a.ply", scan)
+    result = run("convert", str(source), str(tmp_path / target))
+    assert result.exit_code == 0, result.stderr
+    back = read_scan(tmp_path / target)
+    np.testing.assert_array_equal(back.xyz, scan.xyz)
+    np.testing.assert_array_equal(back.instance, scan.instance)
+    np.testing.assert_array_equal(back.extra["intensity"], scan.extra["intensity"])
+
+
+def test_convert_refuses_to_overwrite(tmp_path):
+    source = write_scan(tmp_path / "a.ply", make_scan(n=5))
+    (tmp_path / "b.ply").write_bytes(b"keep me")
+    result = run("convert", str(source), str(tmp_path / "b.ply"))
+    assert result.exit_code == 2 and "--overwrite" in result.stderr
+    assert (tmp_path / "b.ply").read_bytes() == b"keep me"
+    assert run("convert", "--overwrite", str(source), str(tmp_path / "b.ply")).exit_code == 0
+
+
+def test_convert_non_finite_kept(tmp_path):
+    scan = make_scan(n=30)
+    scan.xyz[:2] = np.nan
+    source = write_scan(tmp_path / "a.ply", scan)
+    result = run("convert", str(source), str(tmp_path / "b.npz"))
+    assert result.exit_code == 0
+    assert "2 of 30 points have non-finite coordinates" in result.stderr
+    assert read_scan(tmp_path / "b.npz").num_points == 30
+
+
+def test_convert_unwritable_format(tmp_path):
+    source = write_scan(tmp_path / "a.ply", make_scan(n=5))
+    result = run("convert", str(source), str(tmp_path / "b.txt"))
+    assert result.exit_code == 2 and "cannot write TXT" in result.stderr
+
+
+def test_real_subprocess(tmp_path):
+    """The installed entry points, as a user runs them."""
+    source = write_scan(tmp_path / "a.ply", make_scan(n=40))
+    done = subprocess.run([sys.executable, "-m", "icm3d_cli", "convert", str(source), str(tmp_path / "a.pcd")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert read_scan(tmp_path / "a.pcd").num_points == 40
+    missing = subprocess.run([sys.executable, "-m", "icm3d_cli", "info", str(tmp_path / "none.ply")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 3 and missing.stdout == ""
+    assert missing.stderr.strip() == f"error: {tmp_path / 'none.ply'}: no such file"
+
+
+def test_help_does_not_import_heavy_modules():
+    code = "import sys, icm3d_cli.cli.app; bad = [m for m in ('torch', 'open3d') if m in sys.modules]; print(bad)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "[]"

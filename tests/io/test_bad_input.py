@@ -1,0 +1,153 @@
+"""Bad input: a clear InputError (exit 3), and nothing half-written."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icm3d_cli.errors import EXIT_BAD_INPUT, InputError, OutputExistsError
+from icm3d_cli.io import read_scan, write_scan
+from tests.conftest import make_scan
+
+
+def read_error(path, **kw) -> str:
+    with pytest.raises(InputError) as info:
+        read_scan(path, **kw)
+    assert info.value.exit_code == EXIT_BAD_INPUT
+    return str(info.value)
+
+
+def test_missing_file(tmp_path):
+    assert "no such file" in read_error(tmp_path / "nope.ply")
+
+
+def test_unknown_suffix(tmp_path):
+    (tmp_path / "a.obj").write_text("v 0 0 0\n")
+    msg = read_error(tmp_path / "a.obj")
+    assert "unknown file type '.obj'" in msg and "--format" in msg
+
+
+def test_empty_file(tmp_path):
+    (tmp_path / "a.ply").write_bytes(b"")
+    assert "empty" in read_error(tmp_path / "a.ply")
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".npz", ".pcd"])
+def test_zero_points(tmp_path, suffix):
+    if suffix == ".npz":
+        np.savez(tmp_path / "a.npz", xyz=np.zeros((0, 3)))
+    elif suffix == ".ply":
+        (tmp_path / "a.ply").write_bytes(
+            b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+        )
+    else:
+        (tmp_path / "a.pcd").write_text(
+            "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 0\nHEIGHT 1\nPOINTS 0\nDATA ascii\n"
+        )
+    assert "no points" in read_error(tmp_path / f"a{suffix}")
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".pcd", ".npy", ".npz"])
+def test_truncated(tmp_path, suffix):
+    scan = make_scan(n=500)
+    full = tmp_path / f"full{suffix}"
+    if suffix == ".npy":
+        np.save(full, np.hstack([scan.xyz, scan.rgb]).astype(np.float32))
+    else:
+        write_scan(full, scan)
+    data = full.read_bytes()
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(data[: len(data) // 2])
+    read_error(cut)
+
+
+def test_malformed_text(tmp_path):
+    (tmp_path / "a.txt").write_text("1 2 3\n4 5\n6 7 8\n")
+    assert "malformed" in read_error(tmp_path / "a.txt")
+
+
+def test_binary_garbage_as_text(tmp_path):
+    (tmp_path / "a.xyz").write_bytes(bytes(range(256)) * 4)
+    read_error(tmp_path / "a.xyz")
+
+
+def test_not_a_ply(tmp_path):
+    (tmp_path / "a.ply").write_text("hello world\n")
+    assert "PLY" in read_error(tmp_path / "a.ply")
+
+
+def test_ply_without_vertices(tmp_path):
+    (tmp_path / "a.ply").write_bytes(b"ply\nformat ascii 1.0\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    assert "no vertex element" in read_error(tmp_path / "a.ply")
+
+
+def test_unequal_lengths(tmp_path):
+    np.savez(tmp_path / "a.npz", xyz=np.zeros((10, 3)), instance=np.zeros(9, int))
+    assert "unequal lengths" in read_error(tmp_path / "a.npz")
+    np.savez(tmp_path / "b.npz", xyz=np.zeros((10, 3)), normals=np.zeros((9, 3)))
+    assert "9 rows for 10 points" in read_error(tmp_path / "b.npz")
+
+
+def test_non_integer_labels(tmp_path):
+    np.savez(tmp_path / "a.npz", xyz=np.zeros((3, 3)), instance=np.array([0.5, 1, 2]))
+    assert "non-integer" in read_error(tmp_path / "a.npz")
+
+
+def test_unknown_fields_override(tmp_path):
+    write_scan(tmp_path / "a.ply", make_scan(n=10))
+    assert "no such field" in read_error(tmp_path / "a.ply", fields="instance=nothing")
+
+
+def test_pickled_npy_refused(tmp_path):
+    np.save(tmp_path / "a.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
+    read_error(tmp_path / "a.npy")
+
+
+def test_non_finite_points_kept_with_warning(tmp_path, caplog):
+    scan = make_scan(n=50)
+    scan.xyz[[3, 7, 11]] = np.nan
+    scan.xyz[20, 1] = np.inf
+    path = write_scan(tmp_path / "a.ply", scan)
+    with caplog.at_level("WARNING", logger="icm3d"):
+        back = read_scan(path)
+    assert "4 of 50 points have non-finite coordinates" in caplog.text
+    assert back.num_points == 50
+    assert (~back.finite_mask()).sum() == 4
+
+
+def test_existing_output_not_overwritten(tmp_path):
+    target = tmp_path / "a.ply"
+    target.write_bytes(b"precious")
+    with pytest.raises(OutputExistsError):
+        write_scan(target, make_scan(n=10))
+    assert target.read_bytes() == b"precious"
+    write_scan(target, make_scan(n=10), overwrite=True)
+    assert read_scan(target).num_points == 10
+
+
+def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
+    import icm3d_cli.io.ply as ply
+
+    def broken(path, columns, ascii=False):
+        path.write_bytes(b"ply\nformat binary_little_endian 1.0\n")  # half a file, then a crash
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ply, "write_ply", broken)
+    with pytest.raises(OSError):
+        write_scan(tmp_path / "a.ply", make_scan(n=10))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_las_without_laspy(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_laspy(name, *args, **kwargs):
+        if name == "laspy":
+            raise ImportError("no laspy")
+        return real_import(name, *args, **kwargs)
+
+    (tmp_path / "a.las").write_bytes(b"LASF" + bytes(300))
+    monkeypatch.setattr(builtins, "__import__", no_laspy)
+    assert "pip install 'icm3d[las]'" in read_error(tmp_path / "a.las")
