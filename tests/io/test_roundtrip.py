@@ -23,12 +23,9 @@ def assert_same(a: Scan, b: Scan, extra: bool = True) -> None:
             np.testing.assert_array_equal(a.extra[k], b.extra[k])
 
 
-@pytest.mark.parametrize("suffix", [".ply", ".npz", ".pcd"])
+@pytest.mark.parametrize("suffix,ascii", [(".ply", False), (".ply", True), (".npz", False), (".pcd", False), (".pcd", True)])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("ascii", [False, True])
 def test_write_read_roundtrip(tmp_path, suffix, dtype, ascii):
-    if ascii and suffix == ".npz":
-        pytest.skip("NPZ has no ASCII form")
     scan = make_scan(dtype=dtype)
     path = write_scan(tmp_path / f"s{suffix}", scan, ascii=ascii)
     back = read_scan(path)
