@@ -41,7 +41,7 @@ def test_help_names_options_and_exit_codes(command):
     [
         ["segment", "x.ply"],
         ["train", "--data", "synthetic:indoor", "-o", "run"],
-        ["evaluate", "p.ply", "--gt", "g.ply"],
+        ["evaluate", "--model", "m", "--data", "synthetic:indoor"],
         ["export", "x.ply", "--to", "las"],
     ],
 )

@@ -2,18 +2,96 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from icm3d_cli.cli.console import not_built, report_errors
+from icm3d_cli.cli.console import info, not_built, report_errors, stdout
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100.0 * value:.1f}"
+
+
+def _table(title: str, columns: list[str], per_class: dict[str, dict[str, Any]], means: dict[str, Any], keys: list[str]):
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    table.add_column("class")
+    for c in columns:
+        table.add_column(c, justify="right")
+    for name, row in per_class.items():
+        table.add_row(name, *(_pct(row[k]) for k in keys))
+    table.add_section()
+    table.add_row("mean", *(_pct(means[k]) for k in means))
+    return table
+
+
+def present(result: dict[str, Any]) -> None:
+    """The evaluation as tables (percent) on stdout."""
+    sc, s3, sem, ag = result["scannet"], result["s3dis"], result["semantic"], result["class_agnostic"]
+    stdout.print(_table("ScanNet AP", ["AP", "AP50", "AP25"], sc["per_class"],
+                        {k: sc[k] for k in ("mAP", "AP50", "AP25")}, ["AP", "AP50", "AP25"]))
+    stdout.print(_table("S3DIS coverage / precision / recall (IoU 0.5)", ["Cov", "WCov", "Prec", "Rec"], s3["per_class"],
+                        {k: s3[k] for k in ("mCov", "mWCov", "mPrec", "mRec")}, ["Cov", "WCov", "Prec", "Rec"]))
+    stdout.print(_table("Semantic IoU", ["IoU"], sem["per_class"], {"mIoU": sem["mIoU"]}, ["IoU"]))
+    stdout.print(f"semantic overall accuracy: {_pct(sem['oAcc'])}", markup=False)
+    from rich.table import Table
+
+    table = Table(title="Class-agnostic", title_justify="left")
+    for k in ag:
+        table.add_column(k, justify="right")
+    table.add_row(*(_pct(v) for v in ag.values()))
+    stdout.print(table)
+    stdout.print(f"{result['num_scans']} scans, {len(result['classes'])} classes", markup=False)
 
 
 def evaluate(
-    predictions: Annotated[list[Path], typer.Argument(help="Predicted labelled clouds (files or folders).", show_default=False)],
-    gt: Annotated[list[Path], typer.Option("--gt", help="Ground-truth labelled clouds (files or folders).")],
+    predictions: Annotated[list[Path] | None, typer.Argument(help="Predicted labelled clouds: files, or folders of X.icm3d.* outputs.", show_default=False)] = None,
+    gt: Annotated[list[Path] | None, typer.Option("--gt", help="Ground-truth labelled clouds (files or folders); X.icm3d.ply pairs with X.<ext>.")] = None,
+    classes: Annotated[Path | None, typer.Option("--classes", help="Class list: one name per line, line index = class id (default: from the predictions' JSON summaries).")] = None,
+    exclude_classes: Annotated[str, typer.Option("--exclude-classes", help="Comma-separated classes that are not instances (e.g. wall,floor): void for every instance metric.")] = "",
+    min_points: Annotated[int, typer.Option("--min-points", help="ScanNet AP ignores GT instances and predictions with fewer points.")] = 100,
+    fields: Annotated[str | None, typer.Option("--fields", help="Ground-truth label fields: instance=NAME,semantic=NAME.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write every metric (fractions in [0, 1], null where undefined) to this file; '-' prints JSON on stdout instead of tables.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --json file if it exists.")] = False,
+    model: Annotated[str | None, typer.Option("--model", help="Segment --data with this model, then evaluate (not built yet).")] = None,
+    data: Annotated[str | None, typer.Option("--data", help="Dataset spec to segment and evaluate with --model (not built yet).")] = None,
 ) -> None:
-    """Score predicted instances against ground truth (ScanNet AP, S3DIS coverage, semantic IoU)."""
+    """Score predicted instances against ground truth, as the benchmarks compute it.
+
+    Protocols: ScanNet AP (mAP over IoU 0.50:0.95, AP50, AP25, as the official script), S3DIS
+    mCov/mWCov/mPrec/mRec (SGPN/ASIS protocol), semantic IoU and accuracy, and class-agnostic AP and
+    coverage for class-free methods. Tables in percent on stdout.
+    """
     with report_errors():
-        not_built("evaluate", "the metrics are not built yet")
+        if model or data:
+            not_built("evaluate --model/--data", "needs segment")
+        from icm3d_cli.errors import UsageError
+
+        if not predictions or not gt:
+            raise UsageError("give prediction files and --gt ground-truth files")
+        if json_out is not None and str(json_out) != "-":
+            from icm3d_cli.io.atomic import check_writable
+
+            check_writable(json_out, overwrite)
+        from icm3d_cli.metrics.evaluate import evaluate as run_metrics
+        from icm3d_cli.pipeline.evaluate import iter_pairs, pair_files, resolve_classes
+
+        pairs = pair_files(predictions, gt)
+        names = resolve_classes(pairs, classes)
+        excluded = [c.strip() for c in exclude_classes.split(",") if c.strip()]
+        info(f"evaluating {len(pairs)} scans")
+        result = run_metrics(iter_pairs(pairs, fields), names, excluded, min_points)
+        text = json.dumps(result, indent=2)
+        if json_out is not None and str(json_out) == "-":
+            stdout.print(text, markup=False)
+            return
+        present(result)
+        if json_out is not None:
+            from icm3d_cli.io.atomic import write_bytes_atomic
+
+            write_bytes_atomic(json_out, (text + "\n").encode(), overwrite)
+            info(f"wrote {json_out}")

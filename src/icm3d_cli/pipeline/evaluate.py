@@ -1,0 +1,143 @@
+"""Evaluating labelled files: pair predictions with ground truth, read them, hand them to metrics.
+
+Pairing: a prediction ``X.icm3d.ply`` (what ``segment`` writes) or ``X.<ext>`` belongs to the
+ground truth ``X.<ext>`` — the key is the file name up to ``.icm3d.`` or its suffix. Class names
+come from ``--classes`` (one per line, line index = class id) or from the predictions' JSON
+summaries (``X.icm3d.json``, key ``classes``), which must agree with each other and with the file.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
+
+
+def scan_key(path: Path) -> str:
+    """``room.icm3d.ply`` -> ``room``; ``room.ply`` -> ``room``."""
+    name = path.name
+    if OUTPUT_MARKER in name:
+        return name.split(OUTPUT_MARKER)[0]
+    return path.stem
+
+
+def _prediction_files(inputs: Sequence[Path]) -> list[Path]:
+    """Folders given as predictions hold ``segment`` outputs: take those (``*.icm3d.*`` clouds)."""
+    from icm3d_cli.io import is_point_cloud
+
+    files: list[Path] = []
+    for item in inputs:
+        if item.is_dir():
+            files.extend(p for p in sorted(item.iterdir())
+                         if p.is_file() and OUTPUT_MARKER in p.name and is_point_cloud(p))
+        else:
+            files.extend(expand_inputs([item]))
+    return files
+
+
+def _by_key(kind: str, files: Sequence[Path]) -> dict[str, Path]:
+    seen: dict[str, Path] = {}
+    for f in files:
+        key = scan_key(f)
+        if key in seen:
+            raise InputError(f"two {kind} files for scan {key!r}: {seen[key]} and {f}")
+        seen[key] = f
+    return seen
+
+
+def pair_files(predictions: Sequence[Path], ground_truth: Sequence[Path]) -> list[tuple[Path, Path]]:
+    """(prediction, ground truth) pairs in ground-truth order; any file left without a partner,
+    or a key given twice, is an :class:`InputError` listing the names."""
+    preds = _prediction_files(predictions)
+    gts = expand_inputs(ground_truth)
+    if not preds:
+        raise InputError("no prediction files found")
+    if not gts:
+        raise InputError("no ground-truth files found")
+    by_key = _by_key("prediction", preds)
+    gt_by_key = _by_key("ground-truth", gts)
+    lonely_pred = sorted(set(by_key) - set(gt_by_key))
+    lonely_gt = sorted(set(gt_by_key) - set(by_key))
+    if lonely_pred or lonely_gt:
+        parts = []
+        if lonely_pred:
+            parts.append("predictions without ground truth: " + ", ".join(str(by_key[k]) for k in lonely_pred))
+        if lonely_gt:
+            parts.append("ground truth without predictions: " + ", ".join(str(gt_by_key[k]) for k in lonely_gt))
+        raise InputError("; ".join(parts))
+    return [(by_key[k], gt_by_key[k]) for k in gt_by_key]
+
+
+def read_class_list(path: Path) -> list[str]:
+    """One class name per line (blank lines and ``#`` comments skipped)."""
+    if not path.is_file():
+        raise InputError("no such class list", path)
+    names = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines()]
+    names = [n for n in names if n and not n.startswith("#")]
+    if not names:
+        raise InputError("the class list is empty", path)
+    return names
+
+
+def summary_path(prediction: Path) -> Path:
+    return prediction.with_name(scan_key(prediction) + OUTPUT_MARKER + "json")
+
+
+def classes_from_summaries(predictions: Sequence[Path]) -> list[str] | None:
+    """The class list of the predictions' JSON summaries; None if there are none."""
+    found: list[str] | None = None
+    for pred in predictions:
+        path = summary_path(pred)
+        if not path.is_file():
+            continue
+        try:
+            classes = json.loads(path.read_text(encoding="utf-8")).get("classes")
+        except (json.JSONDecodeError, AttributeError) as e:
+            raise InputError(f"malformed summary ({e})", path) from e
+        if classes is None:
+            continue
+        if found is not None and classes != found:
+            raise InputError("class list differs from the other predictions' summaries", path)
+        found = list(classes)
+    return found
+
+
+def resolve_classes(pairs: Sequence[tuple[Path, Path]], classes_file: Path | None) -> list[str]:
+    from_summaries = classes_from_summaries([p for p, _ in pairs])
+    if classes_file is not None:
+        names = read_class_list(classes_file)
+        if from_summaries is not None and from_summaries != names:
+            raise InputError("--classes disagrees with the class list in the predictions' summaries", classes_file)
+        return names
+    if from_summaries is None:
+        raise UsageError("no class list: pass --classes FILE (one class name per line)")
+    return from_summaries
+
+
+def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None):
+    """Read one pair into an :class:`~icm3d_cli.metrics.inputs.EvalScan`."""
+    from icm3d_cli.io import read_scan
+    from icm3d_cli.metrics.inputs import EvalScan
+
+    pred = read_scan(prediction)
+    gt = read_scan(ground_truth, fields=gt_fields)
+    if pred.instance is None or pred.semantic is None:
+        raise InputError("prediction has no instance/semantic fields", prediction)
+    if gt.instance is None or gt.semantic is None:
+        raise InputError("ground truth has no instance/semantic fields (name them with --fields)", ground_truth)
+    if pred.num_points != gt.num_points:
+        raise InputError(f"{pred.num_points} points in the prediction, {gt.num_points} in the ground truth {ground_truth}", prediction)
+    score = pred.extra.get("score")
+    return EvalScan(
+        gt_instance=gt.instance, gt_semantic=gt.semantic,
+        pred_instance=pred.instance, pred_semantic=pred.semantic,
+        pred_score=score, name=str(prediction),
+    )
+
+
+def iter_pairs(pairs: Sequence[tuple[Path, Path]], gt_fields: str | None = None) -> Iterator:
+    for pred, gt in pairs:
+        yield load_pair(pred, gt, gt_fields)

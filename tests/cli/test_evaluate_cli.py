@@ -1,0 +1,124 @@
+"""`icm3d evaluate` end to end: pairing, class lists, tables and JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from icm3d_cli.cli.app import app
+from icm3d_cli.io import write_scan
+from icm3d_cli.pipeline.evaluate import pair_files, scan_key
+from icm3d_cli.scan import Scan, Segmentation
+
+runner = CliRunner()
+
+
+def make_pair(root, name, n=2000, drop=0, seed=0):
+    """GT: 5 slabs along x, classes 0..2; prediction: the same with `drop` points unassigned."""
+    rng = np.random.default_rng(seed)
+    xyz = rng.random((n, 3)).astype(np.float32)
+    inst = (xyz[:, 0] * 5).astype(np.int32) + 1
+    sem = (inst % 3).astype(np.int32)
+    write_scan(root / "gt" / f"{name}.ply", Scan(xyz=xyz, instance=inst, semantic=sem))
+    pred = inst.copy()
+    pred[:drop] = 0
+    write_scan(root / "pred" / f"{name}.icm3d.ply", Scan(xyz=xyz),
+               Segmentation(pred, sem, np.where(pred > 0, 0.9, 0.0).astype(np.float32)))
+    return inst
+
+
+@pytest.fixture
+def dataset(tmp_path):
+    for k in range(2):
+        make_pair(tmp_path, f"scene{k}", seed=k)
+    (tmp_path / "classes.txt").write_text("chair\ntable\nsofa\n")
+    return tmp_path
+
+
+def test_scan_key():
+    from pathlib import Path
+
+    assert scan_key(Path("a/room.icm3d.ply")) == "room"
+    assert scan_key(Path("b/room.ply")) == "room"
+    assert scan_key(Path("b/room.v2.npz")) == "room.v2"
+
+
+def test_perfect_prediction_scores_one(dataset):
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "classes.txt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads(result.stdout)
+    assert metrics["num_scans"] == 2 and metrics["classes"] == ["chair", "table", "sofa"]
+    assert metrics["scannet"]["mAP"] == 1.0 and metrics["class_agnostic"]["AP50"] == 1.0
+    assert metrics["s3dis"]["mCov"] == 1.0 and metrics["semantic"]["mIoU"] == 1.0
+
+
+def test_tables_and_json_file(dataset):
+    out = dataset / "metrics.json"
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "classes.txt"), "--json", str(out)])
+    assert result.exit_code == 0, result.stderr
+    assert "ScanNet AP" in result.stdout and "chair" in result.stdout
+    assert json.loads(out.read_text())["scannet"]["AP50"] == 1.0
+    again = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                "--classes", str(dataset / "classes.txt"), "--json", str(out)])
+    assert again.exit_code == 2 and "--overwrite" in again.stderr
+
+
+def test_unpaired_files_listed_exit_3(dataset):
+    make_pair(dataset, "lonely")
+    (dataset / "pred" / "lonely.icm3d.ply").unlink()
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "classes.txt")])
+    assert result.exit_code == 3
+    assert "ground truth without predictions" in result.stderr and "lonely.ply" in result.stderr
+
+
+def test_class_list_from_summaries_must_agree(dataset):
+    for k, classes in enumerate([["chair", "table", "sofa"], ["chair", "table", "sofa"]]):
+        (dataset / "pred" / f"scene{k}.icm3d.json").write_text(json.dumps({"classes": classes}))
+    ok = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
+    assert ok.exit_code == 0, ok.stderr
+    (dataset / "pred" / "scene1.icm3d.json").write_text(json.dumps({"classes": ["a", "b", "c"]}))
+    bad = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt")])
+    assert bad.exit_code == 3 and "differs" in bad.stderr
+
+
+def test_no_class_list_is_usage_error(dataset):
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt")])
+    assert result.exit_code == 2 and "--classes" in result.stderr
+
+
+def test_point_count_mismatch_exit_3(dataset):
+    write_scan(dataset / "gt" / "scene0.ply", Scan(xyz=np.zeros((10, 3), np.float32),
+               instance=np.ones(10, np.int32), semantic=np.zeros(10, np.int32)), overwrite=True)
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "classes.txt")])
+    assert result.exit_code == 3 and "points in the prediction" in result.stderr
+
+
+def test_exclude_classes_unknown_name(dataset):
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "classes.txt"), "--exclude-classes", "wall"])
+    assert result.exit_code == 2 and "wall" in result.stderr
+
+
+def test_partial_prediction_lowers_coverage(tmp_path):
+    make_pair(tmp_path, "s", n=3000, drop=1500)
+    (tmp_path / "classes.txt").write_text("a\nb\nc\n")
+    result = runner.invoke(app, ["evaluate", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"),
+                                 "--classes", str(tmp_path / "classes.txt"), "--json", "-"])
+    metrics = json.loads(result.stdout)
+    assert 0.3 < metrics["s3dis"]["mCov"] < 0.7  # about half of each instance predicted
+
+
+def test_pair_files_duplicate_key(tmp_path):
+    make_pair(tmp_path, "s")
+    write_scan(tmp_path / "gt" / "s.npz", Scan(xyz=np.zeros((3, 3), np.float32)))
+    from icm3d_cli.errors import InputError
+
+    with pytest.raises(InputError, match="two ground-truth files"):
+        pair_files([tmp_path / "pred"], [tmp_path / "gt"])
