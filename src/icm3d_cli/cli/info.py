@@ -58,12 +58,16 @@ def info(
     elif rows:
         from rich.table import Table
 
-        table = Table("file", "points", "precision", "extent (m)", "colours", "instances", "classes", "other fields")
+        table = Table()
+        table.add_column("file", overflow="fold")
+        for name in ("points", "type", "extent (m)", "rgb", "inst.", "classes"):
+            table.add_column(name, no_wrap=True)
+        table.add_column("other fields", overflow="fold")
         for r in rows:
-            extent = "-" if r["bbox_min"] is None else " x ".join(f"{b - a:.2f}" for a, b in zip(r["bbox_min"], r["bbox_max"]))
+            extent = "-" if r["bbox_min"] is None else "x".join(f"{b - a:.1f}" for a, b in zip(r["bbox_min"], r["bbox_max"]))
             table.add_row(
                 r["file"], f"{r['points']:,}" + (f" ({r['non_finite']} non-finite)" if r["non_finite"] else ""),
-                r["precision"], extent, "yes" if r["colours"] else "no",
+                r["precision"].replace("float", "f"), extent, "yes" if r["colours"] else "no",
                 "-" if r["instances"] is None else str(r["instances"]),
                 "-" if r["semantic_classes"] is None else str(r["semantic_classes"]),
                 ", ".join(r["extra_fields"]) or "-",
