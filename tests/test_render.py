@@ -28,8 +28,8 @@ def test_render_views_png(tmp_path):
     rng = np.random.default_rng(0)
     xyz = rng.random((5000, 3)) * [4, 3, 2]
     xyz[:10] = np.nan
-    labels = (xyz[:, 0] // 1).astype(np.int64) + 1
-    path = render_views(xyz, label_colours(np.nan_to_num(labels)), tmp_path / "p.png", title="t")
+    labels = (np.nan_to_num(xyz[:, 0]) // 1).astype(np.int64) + 1
+    path = render_views(xyz, label_colours(labels), tmp_path / "p.png", title="t")
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")

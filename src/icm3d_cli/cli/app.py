@@ -18,6 +18,7 @@ from icm3d_cli.cli.evaluate import evaluate
 from icm3d_cli.cli.export import export
 from icm3d_cli.cli.info import info
 from icm3d_cli.cli.segment import segment
+from icm3d_cli.cli.synth import synth
 from icm3d_cli.cli.train import train
 
 app = typer.Typer(
@@ -30,7 +31,7 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-for command in (segment, train, evaluate, export, info, convert):
+for command in (segment, train, evaluate, export, info, convert, synth):
     app.command(epilog=EXIT_CODES_HELP)(command)
 
 
