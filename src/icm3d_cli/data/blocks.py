@@ -1,0 +1,342 @@
+"""Blocks: the pieces of a scan the network sees, for training (random columns, augmented) and
+for inference (a tiling that covers every point).
+
+Layouts (N = ``BlockConfig.num_points``, C = ``BlockConfig.num_features``):
+
+- A block is a vertical column of ``block_size x block_size`` metres (full height). Its
+  ``centre`` is in the scan-local frame (``Scan.local_xyz()``: metres from the scan's minimum
+  corner): x, y at the column's centre, z at the middle of its points' height range
+  (``z_centre="block"``) or 0, the scan's lowest point (``z_centre="floor"``).
+- ``xyz (N, 3) float32``: block-local coordinates, point minus ``centre``.
+- ``features (N, C) float32``, in this order: block-local x, y, z (the same as ``xyz``); r, g, b
+  / 255 if ``use_rgb`` (0.5 where the scan has no colours); scan-local x, y, z divided by the
+  scan's extent (max - min per axis, at least 0.1 m) if ``use_normalized_xyz``.
+- ``indices (N,) int64``: the scan point behind each row. A block that holds fewer than N points
+  is padded by repeating its own points: rows ``0 .. num_valid - 1`` are distinct points, row
+  ``j >= num_valid`` repeats row ``j % num_valid``. Predictions for padding rows are copies and
+  are dropped when results go back to the scan (or, equivalently, written to the same point).
+- Inference (:func:`tile`): windows start at the scan's minimum x, y every ``stride`` metres and
+  the last ones reach past its maximum, so every finite point lies in at least one window (with
+  stride 0.5 and size 1.0, in up to four). A window with more than N points is split into
+  ``ceil(n / N)`` samples, each a random interleaved share of the window, so each point of the
+  window appears in exactly one of them. All samples of a window share its centre. Points with
+  non-finite coordinates are in no block (``Tiling.uncovered``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from icm3d_cli.scan import Scan
+
+MIN_EXTENT = 0.1
+NO_COLOUR = 0.5
+
+
+def _from_dict(cls: type, data: Mapping[str, object]) -> object:
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} settings: {', '.join(sorted(unknown))}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**values)
+
+
+@dataclass(frozen=True)
+class BlockConfig:
+    """Block and feature settings; part of a model's config, so inference cuts blocks exactly as
+    training did."""
+
+    block_size: float = 1.0
+    stride: float = 0.5
+    num_points: int = 4096
+    use_rgb: bool = True
+    use_normalized_xyz: bool = True
+    z_centre: str = "block"
+
+    def __post_init__(self) -> None:
+        if not self.block_size > 0 or not 0 < self.stride <= self.block_size:
+            raise ValueError(f"need 0 < stride <= block_size, got stride {self.stride}, block_size {self.block_size}")
+        if self.num_points < 1:
+            raise ValueError(f"num_points must be >= 1, got {self.num_points}")
+        if self.z_centre not in ("block", "floor"):
+            raise ValueError(f"z_centre must be 'block' or 'floor', got {self.z_centre!r}")
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        names = ("x", "y", "z")
+        if self.use_rgb:
+            names += ("r", "g", "b")
+        if self.use_normalized_xyz:
+            names += ("x_norm", "y_norm", "z_norm")
+        return names
+
+    @property
+    def num_features(self) -> int:
+        return len(self.feature_names)
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, object]) -> "BlockConfig":
+        return _from_dict(cls, data)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training-time augmentation of blocks. ``scale``: range of an isotropic scale factor;
+    ``colour_jitter``: sigma of Gaussian noise on rgb/255; ``dropout``: up to this fraction of a
+    block's rows is replaced by copies of other rows."""
+
+    rotate_z: bool = True
+    flip: bool = True
+    scale: tuple[float, float] = (0.9, 1.1)
+    colour_jitter: float = 0.05
+    dropout: float = 0.2
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["scale"] = list(self.scale)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, object]) -> "AugmentConfig":
+        return _from_dict(cls, data)  # type: ignore[return-value]
+
+
+NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0)
+
+
+@dataclass
+class Block:
+    """One network input (see the module docstring); labels where the scan has them."""
+
+    indices: np.ndarray
+    xyz: np.ndarray
+    features: np.ndarray
+    centre: np.ndarray
+    num_valid: int
+    semantic: np.ndarray | None = None
+    instance: np.ndarray | None = None
+
+
+@dataclass
+class PreparedScan:
+    """What blocks are cut from: scan-local float32 coordinates, rgb/255, the extent."""
+
+    xyz: np.ndarray
+    rgb: np.ndarray | None
+    extent: np.ndarray
+    finite: np.ndarray
+    semantic: np.ndarray | None = None
+    instance: np.ndarray | None = None
+
+    @classmethod
+    def from_scan(cls, scan: Scan) -> "PreparedScan":
+        finite = scan.finite_mask()
+        xyz = scan.local_xyz()
+        extent = xyz[finite].max(axis=0) - xyz[finite].min(axis=0) if finite.any() else np.zeros(3, np.float32)
+        rgb = None if scan.rgb is None else scan.rgb.astype(np.float32) / 255.0
+        return cls(xyz, rgb, np.maximum(extent.astype(np.float64), MIN_EXTENT), finite, scan.semantic, scan.instance)
+
+
+def block_features(prep: PreparedScan, indices: np.ndarray, local: np.ndarray, absolute: np.ndarray, config: BlockConfig, rgb: np.ndarray | None = None) -> np.ndarray:
+    """Features ``(..., C)`` of rows ``indices`` (any shape) with block-local coordinates ``local``
+    and scan-local positions ``absolute``; ``rgb`` overrides the scan's colours (augmentation)."""
+    parts = [local.astype(np.float32)]
+    if config.use_rgb:
+        if rgb is None:
+            rgb = prep.rgb[indices] if prep.rgb is not None else np.full(indices.shape + (3,), NO_COLOUR, np.float32)
+        parts.append(rgb.astype(np.float32))
+    if config.use_normalized_xyz:
+        parts.append((absolute / prep.extent).astype(np.float32))
+    return np.concatenate(parts, axis=-1)
+
+
+# --- inference tiling ----------------------------------------------------------------------
+
+
+def _axis_windows(u: np.ndarray, ratio: float) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]]:
+    """Windows along one axis, in stride units: window i spans ``[i, i + ratio)``. Returns the
+    number of windows and, per offset, (window index, valid mask) for every point."""
+    umax = float(u.max()) if len(u) else 0.0
+    count = 1 if umax < ratio else int(np.floor(umax - ratio)) + 2
+    top = np.minimum(np.floor(u).astype(np.int64), count - 1)
+    out = []
+    for k in range(int(np.ceil(ratio))):  # i > u - ratio  =>  k = floor(u) - i < ceil(ratio)
+        i = top - k
+        out.append((i, (i >= 0) & (u - i < ratio)))
+    return count, out
+
+
+@dataclass
+class Tiling:
+    """All inference samples of one scan (see the module docstring).
+
+    ``indices (S, N) int64``, ``num_valid (S,)``, ``window (S,)`` (samples of one window share an
+    id), ``centres (S, 3) float64`` (scan-local frame), ``uncovered`` (non-finite points).
+    """
+
+    prep: PreparedScan
+    config: BlockConfig
+    indices: np.ndarray
+    num_valid: np.ndarray
+    window: np.ndarray
+    centres: np.ndarray
+    uncovered: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def valid_mask(self) -> np.ndarray:
+        """``(S, N)`` True on the rows that are not padding."""
+        return np.arange(self.config.num_points)[None, :] < self.num_valid[:, None]
+
+    def batch(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """``xyz (B, N, 3)`` and ``features (B, N, C)`` float32 of samples ``start .. stop - 1``."""
+        idx = self.indices[start:stop]
+        absolute = self.prep.xyz[idx].astype(np.float64)
+        local = absolute - self.centres[start:stop, None, :]
+        return local.astype(np.float32), block_features(self.prep, idx, local, absolute, self.config)
+
+    def batches(self, batch_size: int) -> Iterator[tuple[slice, np.ndarray, np.ndarray]]:
+        for start in range(0, len(self), batch_size):
+            stop = min(start + batch_size, len(self))
+            yield (slice(start, stop), *self.batch(start, stop))
+
+    def block(self, i: int) -> Block:
+        xyz, features = self.batch(i, i + 1)
+        idx = self.indices[i]
+        pick = lambda a: None if a is None else a[idx]  # noqa: E731
+        return Block(idx, xyz[0], features[0], self.centres[i], int(self.num_valid[i]), pick(self.prep.semantic), pick(self.prep.instance))
+
+
+def tile(scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), seed: int = 0) -> Tiling:
+    """Cut the whole scan into inference samples; vectorised (one sort of (point, window) pairs)."""
+    prep = scan if isinstance(scan, PreparedScan) else PreparedScan.from_scan(scan)
+    n_pts = config.num_points
+    finite_idx = np.flatnonzero(prep.finite)
+    xyz = prep.xyz[finite_idx].astype(np.float64)
+    if len(finite_idx) == 0:
+        empty = np.zeros((0, n_pts), np.int64)
+        return Tiling(prep, config, empty, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.flatnonzero(~prep.finite))
+    # a random order of the points makes every run of one window's pairs a random sample of it
+    perm = np.random.default_rng(seed).permutation(len(finite_idx))
+    finite_idx, xyz = finite_idx[perm], xyz[perm]
+    lo = xyz[:, :2].min(axis=0)
+    ratio = config.block_size / config.stride
+    nx, offs_x = _axis_windows((xyz[:, 0] - lo[0]) / config.stride, ratio)
+    ny, offs_y = _axis_windows((xyz[:, 1] - lo[1]) / config.stride, ratio)
+    pts, wins = [], []
+    for ix, okx in offs_x:
+        for iy, oky in offs_y:
+            ok = np.flatnonzero(okx & oky)
+            pts.append(ok)
+            wins.append(ix[ok] * ny + iy[ok])
+    point = np.concatenate(pts)
+    win = np.concatenate(wins)
+    # stable sort by window id (radix sort when the ids fit 16 bits)
+    order = np.argsort(win.astype(np.uint16 if nx * ny <= 1 << 16 else np.int64), kind="stable")
+    per_window = np.bincount(win, minlength=nx * ny)
+    win_ids = np.flatnonzero(per_window)
+    counts = per_window[win_ids]
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    if config.z_centre == "block":
+        zmin = np.full(nx * ny, np.inf)
+        zmax = np.full(nx * ny, -np.inf)
+        z = xyz[point, 2]
+        np.minimum.at(zmin, win, z)
+        np.maximum.at(zmax, win, z)
+    point = point[order]
+    splits = -(-counts // n_pts)  # samples per window
+    # sample s takes the window's pairs chunk, chunk + k, chunk + 2k, ... (k = splits)
+    itype = np.int32 if len(point) < 2**31 - 1 else np.int64  # halves the work on (S, N) arrays
+    sample_win = np.repeat(np.arange(len(starts)), splits)
+    chunk = (np.arange(len(sample_win)) - np.repeat(np.r_[0, np.cumsum(splits)[:-1]], splits)).astype(itype)
+    c, k = counts[sample_win].astype(itype), splits[sample_win].astype(itype)
+    num_valid = c // k + (chunk < c % k).astype(itype)
+    cols = np.arange(n_pts, dtype=itype)[None, :] % num_valid[:, None]
+    cols *= k[:, None]
+    cols += (starts[sample_win].astype(itype) + chunk)[:, None]
+    indices = finite_idx[point[cols]]
+
+    wx, wy = win_ids // ny, win_ids % ny
+    centres = np.empty((len(starts), 3))
+    centres[:, 0] = lo[0] + wx * config.stride + config.block_size / 2
+    centres[:, 1] = lo[1] + wy * config.stride + config.block_size / 2
+    if config.z_centre == "block":
+        centres[:, 2] = (zmin[win_ids] + zmax[win_ids]) / 2
+    else:
+        centres[:, 2] = 0.0
+    return Tiling(prep, config, indices, num_valid.astype(np.int64), win_ids[sample_win], centres[sample_win], np.flatnonzero(~prep.finite))
+
+
+# --- training sampler ------------------------------------------------------------------------
+
+
+class BlockSampler:
+    """Random training blocks of one scan: a column around a random point, ``num_points`` rows
+    drawn from it (repeating rows when it has fewer), then augmentation."""
+
+    def __init__(self, scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), augment: AugmentConfig = AugmentConfig(), min_points: int = 256) -> None:
+        self.prep = scan if isinstance(scan, PreparedScan) else PreparedScan.from_scan(scan)
+        self.config, self.augment, self.min_points = config, augment, min_points
+        finite = np.flatnonzero(self.prep.finite)
+        if len(finite) == 0:
+            raise ValueError("the scan has no finite points to sample blocks from")
+        self._order = finite[np.argsort(self.prep.xyz[finite, 0], kind="stable")]
+        self._xs = self.prep.xyz[self._order, 0]
+
+    def _column(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        half = self.config.block_size / 2
+        best = (np.zeros(0, np.int64), np.zeros(2))
+        for _ in range(10):
+            cx, cy = self.prep.xyz[self._order[rng.integers(len(self._order))], :2]
+            a = int(np.searchsorted(self._xs, cx - half, side="left"))
+            b = int(np.searchsorted(self._xs, cx + half, side="right"))
+            slab = self._order[a:b]
+            members = slab[np.abs(self.prep.xyz[slab, 1] - cy) <= half]
+            if len(members) > len(best[0]):
+                best = (members, np.array([cx, cy], np.float64))
+            if len(members) >= self.min_points:
+                break
+        return best
+
+    def sample(self, rng: np.random.Generator) -> Block:
+        """One augmented block. ``num_valid`` counts the distinct column points drawn; dropout
+        then overwrites random rows with copies of others, so rows may repeat before it too."""
+        members, centre_xy = self._column(rng)
+        n_pts, aug = self.config.num_points, self.augment
+        if len(members) >= n_pts:
+            rows = rng.choice(len(members), n_pts, replace=False)
+            num_valid = n_pts
+        else:
+            rows = np.r_[rng.permutation(len(members)), rng.integers(0, len(members), n_pts - len(members))]
+            num_valid = len(members)
+        idx = members[rows]
+        if aug.dropout > 0:
+            drop = rng.random(n_pts) < rng.uniform(0, aug.dropout)
+            drop[0] = False
+            keep = np.flatnonzero(~drop)
+            idx[drop] = idx[keep[rng.integers(0, len(keep), int(drop.sum()))]]
+        z = self.prep.xyz[members, 2]
+        cz = (float(z.min()) + float(z.max())) / 2 if self.config.z_centre == "block" else 0.0
+        centre = np.array([centre_xy[0], centre_xy[1], cz])
+        local = self.prep.xyz[idx].astype(np.float64) - centre
+        if aug.rotate_z:
+            t = rng.uniform(0, 2 * np.pi)
+            c, s = np.cos(t), np.sin(t)
+            local[:, :2] = local[:, :2] @ np.array([[c, s], [-s, c]])
+        if aug.flip:
+            local[:, :2] *= np.where(rng.random(2) < 0.5, -1.0, 1.0)
+        local *= rng.uniform(*aug.scale)
+        rgb = None
+        if self.config.use_rgb and self.prep.rgb is not None and aug.colour_jitter > 0:
+            rgb = np.clip(self.prep.rgb[idx] + rng.normal(0, aug.colour_jitter, (n_pts, 3)), 0, 1)
+        features = block_features(self.prep, idx, local, centre + local, self.config, rgb)
+        pick = lambda a: None if a is None else a[idx]  # noqa: E731
+        return Block(idx, local.astype(np.float32), features, centre, num_valid, pick(self.prep.semantic), pick(self.prep.instance))

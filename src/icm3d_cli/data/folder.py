@@ -1,0 +1,85 @@
+"""A folder of the user's own labelled scans: ``.ply`` files with ``instance`` / ``semantic``
+vertex properties, or ``.npz`` files with ``instance`` / ``semantic`` arrays (the project's file
+contract: instance 0 = none, semantic = index into the class list, -1 = ignored), found
+recursively and read with :func:`icm3d_cli.io.read_scan`.
+
+The class list comes from ``classes.txt`` in the folder (one name per line, in index order;
+blank lines and ``#`` comments skipped), else from the ``class_names`` the first file carries
+(NPZ files written by icm3d do).
+
+Rooms (for train/val splits): a file in a subfolder belongs to the room named by that subfolder
+(``data/office_3/scan_a.ply`` -> ``office_3``); a file at the top belongs to its own room, except
+that ScanNet-style names ``sceneXXXX_YY`` group by ``sceneXXXX``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from icm3d_cli.data.scannet import room_of as scannet_room_of
+from icm3d_cli.errors import InputError
+from icm3d_cli.scan import Scan
+
+SUFFIXES = (".ply", ".npz")
+CLASS_FILE = "classes.txt"
+
+
+def scan_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
+
+
+def room_of(folder: Path, path: Path) -> str:
+    rel = path.relative_to(folder)
+    if len(rel.parts) > 1:
+        return rel.parent.as_posix()
+    return scannet_room_of(path.stem)
+
+
+def read_class_file(path: Path) -> list[str]:
+    names = []
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            names.append(line)
+    if not names:
+        raise InputError("lists no class names", path)
+    if len(set(names)) != len(names):
+        raise InputError("lists a class name twice", path)
+    return names
+
+
+def _read(path: Path) -> Scan:
+    from icm3d_cli.io import read_scan  # lazily: io pulls in plyfile and friends
+
+    return read_scan(path)
+
+
+def class_names(folder: Path, files: list[Path]) -> list[str]:
+    if (folder / CLASS_FILE).is_file():
+        return read_class_file(folder / CLASS_FILE)
+    if files:
+        names = _read(files[0]).class_names
+        if names:
+            return list(names)
+    raise InputError(f"no {CLASS_FILE} (one class name per line) and the files carry no class names", folder)
+
+
+def load_labelled(path: Path, names: list[str]) -> Scan:
+    """Read one file and check its labels against the class list."""
+    scan = _read(path)
+    if scan.instance is None or scan.semantic is None:
+        missing = " and ".join(n for n, a in (("instance", scan.instance), ("semantic", scan.semantic)) if a is None)
+        raise InputError(f"has no {missing} labels (needed for training and evaluation)", path)
+    if scan.class_names and list(scan.class_names) != list(names):
+        raise InputError(f"its class list {scan.class_names} differs from the folder's {names}", path)
+    sem = scan.semantic.astype(np.int32)
+    bad = (sem < -1) | (sem >= len(names))
+    if bad.any():
+        raise InputError(f"semantic label {int(sem[bad][0])} is outside 0..{len(names) - 1} (and -1 for ignored)", path)
+    if (scan.instance < 0).any():
+        raise InputError("negative instance ids (0 = no instance, 1..K)", path)
+    scan.semantic, scan.instance = sem, scan.instance.astype(np.int32)
+    scan.class_names = list(names)
+    return scan

@@ -1,0 +1,160 @@
+"""Blocks: the tiler covers every point exactly as documented; the sampler makes valid training blocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icm3d_cli.data.blocks import NO_AUGMENT, AugmentConfig, BlockConfig, BlockSampler, tile
+from icm3d_cli.scan import Scan
+
+
+def _room(n: int, size=(3.3, 2.7, 2.5), seed: int = 0, rgb: bool = True) -> Scan:
+    rng = np.random.default_rng(seed)
+    xyz = (rng.uniform(0, 1, (n, 3)) * size + (100.0, -50.0, 3.0)).astype(np.float32)
+    colours = rng.integers(0, 256, (n, 3)).astype(np.uint8) if rgb else None
+    inst = rng.integers(1, 9, n).astype(np.int32)
+    return Scan(xyz=xyz, rgb=colours, semantic=(inst % 4).astype(np.int32), instance=inst)
+
+
+def _expected_windows(local_xy: np.ndarray, tiling, config: BlockConfig) -> np.ndarray:
+    """Brute force, independent of the tiler: per point, how many windows of the tiler's grid hold it."""
+    lo = local_xy.min(axis=0)
+    starts = tiling.centres[:, :2] - config.block_size / 2
+    nx = int(round((starts[:, 0].max() - lo[0]) / config.stride)) + 1
+    ny = int(round((starts[:, 1].max() - lo[1]) / config.stride)) + 1
+    per_axis = []
+    for axis, count in ((0, nx), (1, ny)):
+        c = np.zeros(len(local_xy), np.int64)
+        for i in range(count):
+            s = lo[axis] + i * config.stride
+            c += (local_xy[:, axis] >= s - 1e-6) & (local_xy[:, axis] < s + config.block_size - 1e-6)
+        per_axis.append(c)
+    return per_axis[0] * per_axis[1]
+
+
+def _check_tiling(scan: Scan, config: BlockConfig, seed: int = 0):
+    tiling = tile(scan, config, seed)
+    n = config.num_points
+    valid = tiling.valid_mask()
+    assert tiling.indices.shape == (len(tiling), n) and tiling.indices.dtype == np.int64
+    assert (tiling.num_valid >= 1).all() and (tiling.num_valid <= n).all()
+    # padding rows repeat the sample's own rows cyclically
+    cols = np.arange(n)[None, :] % tiling.num_valid[:, None]
+    np.testing.assert_array_equal(tiling.indices, np.take_along_axis(tiling.indices, cols, axis=1))
+    # each point: once per window that holds it, never twice in one window
+    pairs = tiling.window[:, None] * scan.num_points + tiling.indices
+    flat = pairs[valid]
+    assert len(np.unique(flat)) == len(flat)
+    counts = np.bincount(tiling.indices[valid], minlength=scan.num_points)
+    local = scan.local_xyz().astype(np.float64)
+    np.testing.assert_array_equal(counts, _expected_windows(local[:, :2], tiling, config))
+    assert counts.min() >= 1
+    return tiling
+
+
+@pytest.mark.parametrize("n", [3000, 30_000, 200_000])
+def test_tiling_covers_every_point_once_per_window(n):
+    _check_tiling(_room(n), BlockConfig(num_points=1024))
+
+
+def test_dense_windows_are_split_and_small_scans_are_one_window():
+    dense = _room(20_000, size=(0.9, 0.8, 1.0))
+    tiling = _check_tiling(dense, BlockConfig(num_points=4096))
+    assert len(np.unique(tiling.window)) == 1 and len(tiling) == 5
+    assert tiling.num_valid.sum() == 20_000 and tiling.num_valid.max() - tiling.num_valid.min() <= 1
+
+
+def test_tiling_with_stride_not_dividing_the_block():
+    _check_tiling(_room(5000, size=(4.1, 1.7, 2.0)), BlockConfig(block_size=1.0, stride=0.3, num_points=512))
+
+
+def test_block_coordinates_and_features():
+    scan = _room(8000)
+    config = BlockConfig(num_points=1024)
+    tiling = tile(scan, config)
+    xyz, feats = tiling.batch(0, len(tiling))
+    assert xyz.dtype == np.float32 and feats.shape == (len(tiling), 1024, 9)
+    assert np.abs(xyz[..., :2]).max() <= 0.5 + 1e-5
+    np.testing.assert_array_equal(feats[..., :3], xyz)
+    np.testing.assert_allclose(feats[..., 3:6], scan.rgb[tiling.indices] / 255.0, atol=1e-6)
+    assert feats[..., 6:].min() >= 0 and feats[..., 6:].max() <= 1 + 1e-6
+    b = tiling.block(3)
+    np.testing.assert_array_equal(b.instance, scan.instance[tiling.indices[3]])
+    # samples of one window share the window's centre; z centre: middle of the window's height range
+    z_span = [np.ptp(xyz[i, : tiling.num_valid[i], 2]) for i in range(len(tiling))]
+    assert max(z_span) <= 2.5 + 1e-4
+
+
+def test_features_without_colour_and_config_options():
+    scan = _room(2000, rgb=False)
+    tiling = tile(scan, BlockConfig(num_points=256))
+    _, feats = tiling.batch(0, 2)
+    assert (feats[..., 3:6] == 0.5).all()
+    floor = tile(scan, BlockConfig(num_points=256, use_rgb=False, use_normalized_xyz=False, z_centre="floor"))
+    xyz, feats = floor.batch(0, 1)
+    assert feats.shape[-1] == 3 and xyz[..., 2].min() >= 0
+
+
+def test_tiling_is_deterministic():
+    scan = _room(12_000)
+    a, b, c = tile(scan, BlockConfig(num_points=2048), 0), tile(scan, BlockConfig(num_points=2048), 0), tile(scan, BlockConfig(num_points=2048), 1)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.centres, b.centres)
+    assert not np.array_equal(a.indices, c.indices)
+
+
+def test_non_finite_points_are_reported_not_tiled():
+    scan = _room(3000)
+    scan.xyz[[5, 17]] = np.nan
+    tiling = tile(scan, BlockConfig(num_points=512))
+    np.testing.assert_array_equal(tiling.uncovered, [5, 17])
+    counts = np.bincount(tiling.indices[tiling.valid_mask()], minlength=3000)
+    assert counts[5] == counts[17] == 0 and (np.delete(counts, [5, 17]) >= 1).all()
+
+
+@pytest.mark.slow
+def test_tiling_two_million_points():
+    scan = _room(2_000_000, size=(30.0, 20.0, 3.0))
+    _check_tiling(scan, BlockConfig())
+
+
+def test_config_round_trip_and_validation():
+    config = BlockConfig(block_size=1.5, stride=0.75, num_points=2048, use_rgb=False)
+    assert BlockConfig.from_dict(config.to_dict()) == config
+    assert config.feature_names == ("x", "y", "z", "x_norm", "y_norm", "z_norm")
+    aug = AugmentConfig(scale=(0.8, 1.2))
+    assert AugmentConfig.from_dict(aug.to_dict()) == aug
+    with pytest.raises(ValueError, match="stride"):
+        BlockConfig(stride=2.0)
+    with pytest.raises(ValueError, match="unknown"):
+        BlockConfig.from_dict({"block_size": 1.0, "colour": True})
+
+
+def test_sampler_blocks():
+    scan = _room(20_000)
+    config = BlockConfig(num_points=2048)
+    plain = BlockSampler(scan, config, NO_AUGMENT)
+    b = plain.sample(np.random.default_rng(0))
+    assert b.xyz.shape == (2048, 3) and b.features.shape == (2048, 9) and b.features.dtype == np.float32
+    assert np.abs(b.xyz[:, :2]).max() <= 0.5 + 1e-5
+    local = scan.local_xyz()[b.indices].astype(np.float64) - b.centre
+    np.testing.assert_allclose(b.xyz, local, atol=1e-5)
+    np.testing.assert_array_equal(b.semantic, scan.semantic[b.indices])
+    assert len(np.unique(b.indices)) == 2048 == b.num_valid
+    aug = BlockSampler(scan, config, AugmentConfig())
+    r1, r2 = aug.sample(np.random.default_rng(3)), aug.sample(np.random.default_rng(3))
+    np.testing.assert_array_equal(r1.features, r2.features)
+    assert np.abs(r1.xyz[:, :2]).max() <= 0.5 * np.sqrt(2) * 1.1 + 1e-5
+    # distances inside a block are preserved up to the scale jitter
+    d_aug = np.linalg.norm(r1.xyz[0] - r1.xyz[1:], axis=1)
+    d_raw = np.linalg.norm(scan.local_xyz()[r1.indices[0]] - scan.local_xyz()[r1.indices[1:]], axis=1)
+    ratio = d_aug[d_raw > 0.01] / d_raw[d_raw > 0.01]
+    assert 0.9 - 1e-4 <= ratio.min() and ratio.max() <= 1.1 + 1e-4 and np.ptp(ratio) < 1e-3
+
+
+def test_sampler_pads_sparse_scans():
+    scan = _room(300)
+    b = BlockSampler(scan, BlockConfig(num_points=1024), NO_AUGMENT).sample(np.random.default_rng(0))
+    assert b.indices.shape == (1024,) and b.num_valid <= 300
+    assert len(np.unique(b.indices)) == b.num_valid
