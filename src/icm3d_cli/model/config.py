@@ -1,0 +1,240 @@
+"""The typed, frozen description of a network and its preprocessing (what ``config.json`` holds).
+
+Everything needed to rebuild a network from its weights lives here: the backbone and its layer
+widths, the paradigm, the cube grid resolution ``Ns``, the input feature spec, the classes, the
+block settings the data layer must reproduce, and the default decoding thresholds.
+
+``to_dict`` gives plain JSON types (tuples become lists); ``from_dict`` is strict: an unknown key,
+a missing required key or a value of the wrong type raises :class:`ConfigError` naming the key
+(``"pointnet2.radii"``), so a typo in a TOML file is reported instead of silently ignored.
+This module imports no torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+BACKBONE_NAMES = ("pointnet2", "pointnet")
+PARADIGMS = ("project", "flatten")
+NMS_KINDS = ("greedy", "matrix")
+
+DEFAULT_FEATURES = (
+    "x_centred", "y_centred", "z_centred",  # block-centred coordinates
+    "r", "g", "b",  # rgb / 255
+    "x_scan", "y_scan", "z_scan",  # coordinates divided by the scan's extent
+)
+S3DIS_CLASS_NAMES = (
+    "ceiling", "floor", "wall", "beam", "column", "window", "door",
+    "table", "chair", "sofa", "bookcase", "board", "clutter",
+)
+
+
+class ConfigError(ValueError):
+    """A configuration dict that does not describe a valid :class:`ModelConfig`."""
+
+
+@dataclass(frozen=True)
+class PointNet2Spec:
+    """Single-scale-grouping PointNet++ (the usual segmentation layout: 4 SA + 4 FP levels).
+
+    ``npoints[l]`` centres are drawn by farthest-point sampling from level ``l`` (level 0 = the
+    block's points); each groups the ``nsamples[l]`` nearest points within ``radii[l]``.
+    ``fp_mlps[0]`` is the propagation from the coarsest level up one, ``fp_mlps[-1]`` ends at the
+    block's points; its last width is the per-point feature size handed to the heads.
+    """
+
+    npoints: tuple[int, ...] = (1024, 256, 64, 16)
+    radii: tuple[float, ...] = (0.1, 0.2, 0.4, 0.8)
+    nsamples: tuple[int, ...] = (32, 32, 32, 32)
+    sa_mlps: tuple[tuple[int, ...], ...] = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512))
+    fp_mlps: tuple[tuple[int, ...], ...] = ((256, 256), (256, 256), (256, 128), (128, 128, 128))
+
+    def validate(self) -> None:
+        levels = len(self.npoints)
+        if levels < 1:
+            raise ConfigError("pointnet2.npoints: at least one level is needed")
+        for name in ("radii", "nsamples", "sa_mlps", "fp_mlps"):
+            if len(getattr(self, name)) != levels:
+                raise ConfigError(f"pointnet2.{name}: needs {levels} entries (one per level), got {len(getattr(self, name))}")
+        if any(n < 1 for n in self.npoints) or any(b > a for a, b in zip(self.npoints, self.npoints[1:])):
+            raise ConfigError("pointnet2.npoints: must be positive and non-increasing")
+        if any(r <= 0 for r in self.radii) or any(k < 1 for k in self.nsamples):
+            raise ConfigError("pointnet2.radii / nsamples: must be positive")
+        for name in ("sa_mlps", "fp_mlps"):
+            for widths in getattr(self, name):
+                if not widths or any(w < 1 for w in widths):
+                    raise ConfigError(f"pointnet2.{name}: every level needs positive widths")
+
+    @property
+    def out_channels(self) -> int:
+        return self.fp_mlps[-1][-1]
+
+
+@dataclass(frozen=True)
+class PointNetSpec:
+    """PointNet segmentation layout: per-point ``local`` MLP, ``global_`` MLP + max-pool over the
+    block, then ``seg`` MLP on [local, global]; ``seg[-1]`` is the per-point feature size."""
+
+    local: tuple[int, ...] = (64, 64)
+    global_: tuple[int, ...] = (64, 128, 1024)
+    seg: tuple[int, ...] = (512, 256, 128)
+
+    def validate(self) -> None:
+        for name in ("local", "global_", "seg"):
+            widths = getattr(self, name)
+            if not widths or any(w < 1 for w in widths):
+                raise ConfigError(f"pointnet.{name}: needs at least one positive width")
+
+    @property
+    def out_channels(self) -> int:
+        return self.seg[-1]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture, preprocessing and decoding defaults of one model.
+
+    The cube grid: ``num_cubes`` (Ns) cubes per axis spanning the axis-aligned bounds (min/max) of
+    the block's points; cube ``(a, b, c)`` has flat index ``a*Ns^2 + b*Ns + c``.
+    """
+
+    backbone: str = "pointnet2"
+    paradigm: str = "project"
+    num_cubes: int = 20
+    in_channels: int = 9
+    feature_names: tuple[str, ...] = DEFAULT_FEATURES
+    num_classes: int = 13
+    class_names: tuple[str, ...] = S3DIS_CLASS_NAMES
+    # block settings the data layer reproduces (metres, points per network input)
+    points_per_block: int = 4096
+    block_size: float = 1.0
+    block_stride: float = 0.5
+    pointnet2: PointNet2Spec = field(default_factory=PointNet2Spec)
+    pointnet: PointNetSpec = field(default_factory=PointNetSpec)
+    # heads: hidden widths (the paper: three 32-channel layers for project, two for flatten)
+    project_widths: tuple[int, ...] = (32, 32, 32)
+    flatten_widths: tuple[int, ...] = (32, 32)
+    score_widths: tuple[int, ...] = (64, 32)
+    semantic_widths: tuple[int, ...] = (64,)
+    cube_neighbours: int = 32
+    score_cube_coords: bool = True
+    # targets
+    centre_sampling: float = 0.2
+    # decoding defaults
+    score_threshold: float = 0.3
+    mask_threshold: float = 0.5
+    min_points: int = 10
+    nms_iou: float = 0.3
+    nms: str = "greedy"
+    max_candidates: int = 500
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        if self.backbone not in BACKBONE_NAMES:
+            raise ConfigError(f"backbone: unknown backbone {self.backbone!r} (known: {', '.join(BACKBONE_NAMES)})")
+        if self.paradigm not in PARADIGMS:
+            raise ConfigError(f"paradigm: must be one of {', '.join(PARADIGMS)}, got {self.paradigm!r}")
+        if self.nms not in NMS_KINDS:
+            raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
+        for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",
+                     "min_points", "max_candidates"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        if len(self.feature_names) != self.in_channels:
+            raise ConfigError(f"feature_names: {len(self.feature_names)} names for in_channels={self.in_channels}")
+        if len(self.class_names) != self.num_classes:
+            raise ConfigError(f"class_names: {len(self.class_names)} names for num_classes={self.num_classes}")
+        for name in ("project_widths", "flatten_widths", "score_widths", "semantic_widths"):
+            if any(w < 1 for w in getattr(self, name)):
+                raise ConfigError(f"{name}: widths must be positive")
+        if not self.project_widths or not self.flatten_widths or not self.score_widths:
+            raise ConfigError("project_widths / flatten_widths / score_widths: need at least one layer")
+        if not 0.0 < self.centre_sampling <= 1.0:
+            raise ConfigError(f"centre_sampling: must be in (0, 1], got {self.centre_sampling}")
+        for name in ("score_threshold", "mask_threshold", "nms_iou"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
+        self.pointnet2.validate()
+        self.pointnet.validate()
+        if self.backbone == "pointnet2" and self.pointnet2.npoints[0] > self.points_per_block:
+            raise ConfigError("pointnet2.npoints: the first level samples more points than points_per_block")
+
+    @property
+    def num_cube_total(self) -> int:
+        return self.num_cubes ** 3
+
+    @property
+    def feature_channels(self) -> int:
+        """Per-point feature size the backbone hands to the heads."""
+        return self.pointnet2.out_channels if self.backbone == "pointnet2" else self.pointnet.out_channels
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_plain(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        return _from_plain(cls, data, "")
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def _to_plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _from_plain(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "config"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table/object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            raise ConfigError(f"{prefix}{key}: unknown key (known: {', '.join(fields)})")
+    kwargs = {name: _convert(hints[name], data[name], prefix + name) for name in fields if name in data}
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # pragma: no cover - every field has a default
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _convert(hint: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _from_plain(hint, value, key + ".")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+        args = typing.get_args(hint)
+        inner = args[0] if args else Any
+        return tuple(_convert(inner, v, key) for v in value)
+    if origin in (typing.Union, types.UnionType):  # pragma: no cover - no optional fields yet
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value

@@ -1,0 +1,168 @@
+"""Decoding one block's predictions into instances (pure functions, torch on CPU).
+
+1. Candidates: cubes with score > ``score_threshold``, at most ``max_candidates`` (the highest), so
+   an untrained or confused model cannot blow up the cost.
+2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
+3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
+4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
+   crisp mask outranks a vague one with the same cube score.
+5. NMS by mask IoU ranked by instance score: greedy (suppress IoU > ``nms_iou`` with a kept mask) or
+   matrix NMS (SOLOv2, linear kernel: scores decayed, kept while >= ``matrix_keep``).
+6. Each point goes to the kept instance whose soft mask is highest at it (among the binary masks
+   that hold it); instances left with fewer than ``min_points`` points are dropped.
+7. Class: the most frequent predicted class among the instance's points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import ModelConfig
+from .network import Predictions
+
+
+@dataclass(frozen=True)
+class DecodeSettings:
+    score_threshold: float = 0.3
+    mask_threshold: float = 0.5
+    min_points: int = 10
+    nms_iou: float = 0.3
+    nms: str = "greedy"
+    max_candidates: int = 500
+    matrix_keep: float = 0.1
+
+    @classmethod
+    def from_config(cls, config: ModelConfig, **overrides) -> DecodeSettings:
+        values = dict(score_threshold=config.score_threshold, mask_threshold=config.mask_threshold,
+                      min_points=config.min_points, nms_iou=config.nms_iou, nms=config.nms,
+                      max_candidates=config.max_candidates)
+        values.update(overrides)
+        return cls(**values)
+
+
+@dataclass
+class BlockInstance:
+    """One instance of a block: ``points`` (sorted int64 indices into the block), class, score, and
+    the flat index of the cube it came from."""
+
+    points: np.ndarray
+    class_id: int
+    score: float
+    cube: int
+
+
+def candidate_cubes(cube_score: torch.Tensor, threshold: float, cap: int) -> torch.Tensor:
+    """Flat indices of cubes with score > threshold, best first, at most ``cap``."""
+    idx = torch.nonzero(cube_score > threshold).squeeze(1)
+    if idx.numel() > cap:
+        idx = idx[torch.topk(cube_score[idx], cap).indices]
+    return idx[torch.argsort(cube_score[idx], descending=True, stable=True)]
+
+
+def soft_masks(pred: Predictions, cubes: torch.Tensor, num_cubes: int) -> torch.Tensor:
+    """``(M, N)`` soft masks of the given flat cubes (candidate-major: row gathers stay contiguous)."""
+    if pred.proj is not None:
+        proj = pred.proj.float().permute(1, 2, 0)  # (3, Ns, N)
+        a, b, c = cubes // (num_cubes * num_cubes), (cubes // num_cubes) % num_cubes, cubes % num_cubes
+        return proj[0].index_select(0, a) * proj[1].index_select(0, b) * proj[2].index_select(0, c)
+    if pred.flat is None:
+        raise ValueError("predictions carry neither project nor flatten masks")
+    return pred.flat.float().index_select(1, cubes).T.contiguous()
+
+
+def mask_iou(binary: torch.Tensor) -> torch.Tensor:
+    """IoU matrix ``(M, M)`` of binary masks ``(M, N)``."""
+    m = binary.float()
+    inter = m @ m.T
+    count = m.sum(1)
+    union = count[:, None] + count[None, :] - inter
+    return inter / union.clamp(min=1.0)
+
+
+def greedy_nms(iou: np.ndarray, threshold: float) -> np.ndarray:
+    """Indices kept by greedy NMS; rows/columns of ``iou`` are already ranked best first."""
+    m = len(iou)
+    suppressed = np.zeros(m, dtype=bool)
+    keep = []
+    for i in range(m):
+        if suppressed[i]:
+            continue
+        keep.append(i)
+        suppressed |= iou[i] > threshold
+    return np.asarray(keep, dtype=np.int64)
+
+
+def matrix_nms(iou: np.ndarray, scores: np.ndarray, keep_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """SOLOv2 matrix NMS, linear kernel; ranked inputs. Returns (kept indices, decayed scores)."""
+    upper = np.triu(iou, k=1)  # upper[i, j]: overlap of j with the better-ranked i
+    compensate = upper.max(axis=0)  # how much each i was itself overlapped by better ones
+    decay = ((1.0 - upper) / np.maximum(1.0 - compensate[:, None], 1e-6))
+    decay = np.where(np.triu(np.ones_like(iou, dtype=bool), k=1), decay, np.inf).min(axis=0)
+    decay = np.minimum(np.where(np.isfinite(decay), decay, 1.0), 1.0)
+    decayed = scores * decay
+    return np.flatnonzero(decayed >= keep_threshold), decayed
+
+
+def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | None = None) -> list[BlockInstance]:
+    """Instances of one block from its :class:`Predictions` without batch axis
+    (``proj (N, 3, Ns)`` or ``flat (N, Ns^3)``, ``cube_score (Ns^3,)``, ``sem_prob (N, C)``),
+    best first. ``num_cubes`` defaults to what the prediction shapes imply."""
+    with torch.inference_mode():
+        return _decode(pred, settings, num_cubes)
+
+
+def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) -> list[BlockInstance]:
+    if num_cubes is None:
+        num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
+    score = pred.cube_score.float()
+    cubes = candidate_cubes(score, settings.score_threshold, settings.max_candidates)
+    if cubes.numel() == 0:
+        return []
+    soft = soft_masks(pred, cubes, num_cubes)  # (M, N)
+    binary = soft > settings.mask_threshold
+    count = binary.sum(1)
+    big = torch.nonzero(count >= settings.min_points).squeeze(1)
+    if big.numel() == 0:
+        return []
+    cubes, soft, binary, count = cubes[big], soft[big], binary[big], count[big]
+    maskness = (soft * binary).sum(1) / count
+    inst_score = score[cubes] * maskness
+    order = torch.argsort(inst_score, descending=True, stable=True)
+    cubes, soft, binary, inst_score = cubes[order], soft[order], binary[order], inst_score[order]
+    iou = mask_iou(binary).numpy()
+    scores_np = inst_score.numpy()
+    if settings.nms == "matrix":
+        keep, decayed = matrix_nms(iou, scores_np, settings.matrix_keep)
+        scores_np = decayed
+    else:
+        keep = greedy_nms(iou, settings.nms_iou)
+    keep_t = torch.from_numpy(keep)
+    kept_soft = torch.where(binary[keep_t], soft[keep_t], torch.full((), -1.0))  # (K, N)
+    best_val, best = kept_soft.max(dim=0)
+    owner = torch.where(best_val >= 0, best, torch.full_like(best, -1)).numpy()
+    sem_class = pred.sem_prob.argmax(dim=-1).numpy()
+    num_classes = pred.sem_prob.shape[-1]
+    order_pts = np.argsort(owner, kind="stable")
+    bounds = np.searchsorted(owner[order_pts], np.arange(len(keep) + 1))
+    out: list[BlockInstance] = []
+    for j, k in enumerate(keep):
+        pts = np.sort(order_pts[bounds[j] : bounds[j + 1]])
+        if len(pts) < settings.min_points:
+            continue
+        class_id = int(np.bincount(sem_class[pts], minlength=num_classes).argmax())
+        out.append(BlockInstance(points=pts.astype(np.int64), class_id=class_id, score=float(scores_np[k]), cube=int(cubes[k])))
+    out.sort(key=lambda inst: -inst.score)
+    return out
+
+
+def instance_labels(num_points: int, instances: list[BlockInstance]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point ``(instance (N,) int32 1..K or 0, score (N,) float32)`` of decoded instances."""
+    label = np.zeros(num_points, np.int32)
+    score = np.zeros(num_points, np.float32)
+    for k, inst in enumerate(instances, start=1):
+        label[inst.points] = k
+        score[inst.points] = inst.score
+    return label, score

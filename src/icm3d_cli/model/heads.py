@@ -1,0 +1,99 @@
+"""The heads on top of the per-point features ``(B, N, F)``; all return logits.
+
+- :class:`ProjectHead`: three branches (x, y, z), each ``len(project_widths)`` hidden layers of
+  32 channels and an ``Ns``-wide output, run as block-diagonal matmuls -> ``(B, N, 3, Ns)``.
+- :class:`FlattenHead`: hidden layers then ``Ns^3`` outputs -> ``(B, N, Ns^3)`` (comparison only).
+- :class:`CubeScoreHead`: the mean of the features of the ``Kc`` nearest points of each cube centre
+  (``embedding_bag(mode="mean")`` over ``Neighbourhoods.cube_idx``, never a ``(cubes, Kc, F)``
+  tensor), optionally concatenated with the cube's normalised grid position, then an MLP ->
+  ``(B, Ns^3)``; the last bias starts at ``-log(99)`` (prior score 0.01), so an untrained model
+  proposes few cubes and BCE starts near its optimum for the many empty cubes. The first layer is applied per point *before* pooling (a mean commutes with an
+  affine map), so the pooling runs on its narrower output.
+- :class:`SemanticHead`: MLP -> ``(B, N, num_classes)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import ModelConfig
+from .grid import normalised_cube_coords
+from .layers import GroupedLinearBN, LinearBN, mlp, run
+
+SCORE_PRIOR = 0.01
+
+
+class ProjectHead(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int) -> None:
+        super().__init__()
+        self.num_cubes = num_cubes
+        self.layers = nn.ModuleList([LinearBN(in_channels, 3 * widths[0])])  # each branch sees all features
+        for w_in, w_out in zip(widths, widths[1:]):
+            self.layers.append(GroupedLinearBN(3, w_in, w_out))
+        self.layers.append(GroupedLinearBN(3, widths[-1], num_cubes, bn=False, relu=False))
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        b, n, _ = feats.shape
+        return run(self.layers, feats).view(b, n, 3, self.num_cubes)
+
+
+class FlattenHead(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int) -> None:
+        super().__init__()
+        self.layers = mlp(in_channels, widths)
+        self.layers.append(LinearBN(widths[-1], num_cubes ** 3, bn=False, relu=False))
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        return run(self.layers, feats)
+
+
+class CubeScoreHead(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, cube_coords: bool) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        self.use_coords = cube_coords
+        self.layers = mlp(in_channels + (3 if cube_coords else 0), widths)
+        self.layers.append(LinearBN(widths[-1], 1, bn=False, relu=False))
+        with torch.no_grad():  # prior: about 1 % of cubes hold an instance (RetinaNet-style bias init)
+            self.layers[-1].linear.bias.fill_(-math.log((1 - SCORE_PRIOR) / SCORE_PRIOR))
+        self.register_buffer("coords", torch.from_numpy(normalised_cube_coords(num_cubes)), persistent=False)
+
+    def pool(self, values: torch.Tensor, cube_idx: torch.Tensor) -> torch.Tensor:
+        """Mean of ``values (B, N, C)`` over each cube's neighbours ``cube_idx (B, Q, K)`` -> ``(B, Q, C)``."""
+        b, n, c = values.shape
+        q = cube_idx.shape[1]
+        offsets = (torch.arange(b, device=cube_idx.device) * n).view(b, 1, 1)
+        pooled = F.embedding_bag((cube_idx + offsets).reshape(b * q, cube_idx.shape[2]), values.reshape(b * n, c), mode="mean")
+        return pooled.view(b, q, c)
+
+    def forward(self, feats: torch.Tensor, cube_idx: torch.Tensor) -> torch.Tensor:
+        first = self.layers[0]
+        w = first.weight
+        c = self.in_channels
+        x = self.pool(F.linear(feats, w[:, :c]), cube_idx)  # (B, Q, C1)
+        if self.use_coords:
+            x = x + F.linear(self.coords.to(x.dtype), w[:, c:], first.bias)
+        else:
+            x = x + first.bias
+        x = run(self.layers, first.post(x), start=1)
+        return x.squeeze(-1)
+
+
+class SemanticHead(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_classes: int) -> None:
+        super().__init__()
+        self.layers = mlp(in_channels, widths)
+        self.layers.append(LinearBN(widths[-1] if widths else in_channels, num_classes, bn=False, relu=False))
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        return run(self.layers, feats)
+
+
+def build_category_head(config: ModelConfig) -> nn.Module:
+    if config.paradigm == "project":
+        return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes)
+    return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes)

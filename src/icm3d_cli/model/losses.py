@@ -1,0 +1,80 @@
+"""Losses of ICM-3D: ``L = w_score L_score + w_category L_cate + w_semantic L_sem``.
+
+- ``L_cate`` (Dice over the columns of positive categories only):
+  project: for each axis the mean over its positive columns of ``1 - 2 sum(F G) / (sum F^2 + sum G^2)``,
+  summed over the three axes; flatten: the same mean over the positive flat cubes. ``F`` are the
+  sigmoid outputs of all ``N`` points of the block, ``G`` the targets. A block without instances
+  contributes 0; the batch value is the mean over blocks.
+- ``L_score``: binary cross-entropy (from logits) over all ``Ns^3`` cubes, mean over the batch;
+  ``score_pos_weight`` can up-weight the few positive cubes (default 1, the paper's plain BCE).
+- ``L_sem``: softmax cross-entropy over points, label -1 ignored.
+
+Everything is computed in float32 whatever the precision of the outputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .network import NetworkOutputs
+from .targets import BlockTargets
+
+DICE_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    score: float = 1.0
+    category: float = 1.0
+    semantic: float = 1.0
+    score_pos_weight: float = 1.0
+
+
+def dice_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = DICE_EPS) -> torch.Tensor:
+    """Mean over columns of ``1 - 2 sum F G / (sum F^2 + sum G^2 + eps)``; ``pred/target (N, P)``."""
+    if pred.shape[1] == 0:
+        return pred.sum() * 0.0
+    inter = (pred * target).sum(dim=0)
+    denom = (pred * pred).sum(dim=0) + (target * target).sum(dim=0) + eps
+    return (1.0 - 2.0 * inter / denom).mean()
+
+
+def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets) -> torch.Tensor:
+    if outputs.proj_logits is not None:
+        prob = torch.sigmoid(outputs.proj_logits[b].float())  # (N, 3, Ns)
+        total = prob.sum() * 0.0
+        for ax in range(3):
+            cols = torch.nonzero(target.axis_positive[ax]).squeeze(1)
+            total = total + dice_loss(prob[:, ax, cols], target.proj[:, ax, cols])
+        return total
+    if outputs.flat_logits is None:
+        raise ValueError("outputs carry neither project nor flatten logits")
+    prob = torch.sigmoid(outputs.flat_logits[b].float().index_select(1, target.flat_cols))
+    return dice_loss(prob, target.flat_col_targets)
+
+
+def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
+    """Loss terms of a batch: ``{"score", "category", "semantic", "total"}`` (scalars, float32).
+
+    ``targets[b]`` belongs to block ``b`` of ``outputs``; targets must be on the outputs' device.
+    """
+    batch = outputs.score_logits.shape[0]
+    if len(targets) != batch:
+        raise ValueError(f"{len(targets)} targets for a batch of {batch}")
+    category = torch.stack([category_loss_block(outputs, b, t) for b, t in enumerate(targets)]).mean()
+    score_target = torch.stack([t.score for t in targets])
+    pos_weight = None
+    if weights.score_pos_weight != 1.0:
+        pos_weight = torch.tensor(weights.score_pos_weight, device=score_target.device)
+    score = F.binary_cross_entropy_with_logits(outputs.score_logits.float(), score_target, pos_weight=pos_weight)
+    sem_target = torch.stack([t.semantic for t in targets]).reshape(-1)
+    logits = outputs.sem_logits.float().reshape(sem_target.shape[0], -1)
+    if bool((sem_target >= 0).any()):
+        semantic = F.cross_entropy(logits, sem_target, ignore_index=-1)
+    else:
+        semantic = logits.sum() * 0.0
+    total = weights.score * score + weights.category * category + weights.semantic * semantic
+    return {"score": score, "category": category, "semantic": semantic, "total": total}

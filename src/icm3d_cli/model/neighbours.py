@@ -1,0 +1,259 @@
+"""Sampling and neighbour indices of a block, computed once outside autograd with compiled tools.
+
+Farthest-point sampling uses Open3D's (legacy) ``farthest_point_down_sample``; ball query, 3-NN and
+the cube-centre kNN use Open3D's core ``NearestNeighborSearch`` (nanoflann, multi-threaded). The
+network only gathers with the index tensors made here, so it stays plain tensor math. A naive
+pure-torch version of every search lives in :mod:`icm3d_cli.model.reference` for tests and the
+benchmark only.
+
+Conventions (N = points of the block, B = blocks in a batch, all indices are *per block*, 0-based):
+
+- ``ball_query``: the ``k`` nearest points within ``radius`` of each centre, nearest first; slots
+  beyond the points found repeat the nearest one (the usual PointNet++ padding, which leaves the
+  max-pool unchanged).
+- ``three_nn``: the 3 nearest coarse points of every dense point and inverse-distance weights
+  ``1/(d + 1e-8)`` normalised to sum to 1 (fewer than 3 coarse points: extra slots get weight 0).
+- ``cube_knn``: the ``k`` nearest block points of every cube centre (flat cube order).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+import torch
+
+from .config import ModelConfig
+from .grid import cube_centres, cube_grid
+
+# Open3D's default verbosity prints memory statistics at exit; icm3d reports its own errors.
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
+_EPS = 1e-8
+
+
+@dataclass(frozen=True)
+class Neighbourhoods:
+    """Index and weight tensors of ``B`` blocks (stack blocks with :func:`stack_neighbourhoods`).
+
+    - ``xyz (B, N, 3)`` float32: block-local coordinates (level 0).
+    - ``level_xyz[l] (B, S_{l+1}, 3)``: the sampled centres of set-abstraction level ``l``.
+    - ``group_idx[l] (B, S_{l+1}, K_l)`` int64: ball-query neighbours of those centres, indices
+      into level ``l`` points (level 0 = the block's points).
+    - ``interp_idx[l] (B, S_l, 3)`` int64 and ``interp_weight[l] (B, S_l, 3)`` float32: the 3 nearest
+      level ``l+1`` points of every level ``l`` point and their interpolation weights.
+    - ``cube_idx (B, Ns^3, Kc)`` int64: the ``Kc`` nearest block points of every cube centre.
+    - ``grid_min (B, 3)``, ``cube_size (B, 3)`` float32: the cube grid (see :mod:`.grid`).
+
+    PointNet needs none of the level tuples; they are empty for it.
+    """
+
+    xyz: torch.Tensor
+    level_xyz: tuple[torch.Tensor, ...]
+    group_idx: tuple[torch.Tensor, ...]
+    interp_idx: tuple[torch.Tensor, ...]
+    interp_weight: tuple[torch.Tensor, ...]
+    cube_idx: torch.Tensor
+    grid_min: torch.Tensor
+    cube_size: torch.Tensor
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.xyz.shape[0])
+
+    def to(self, device: torch.device | str) -> Neighbourhoods:
+        return _map(self, lambda t: t.to(device))
+
+    def cast(self, dtype: torch.dtype) -> Neighbourhoods:
+        """Floating-point tensors (coordinates, weights) in ``dtype``; index tensors unchanged."""
+        return _map(self, lambda t: t.to(dtype) if t.is_floating_point() else t)
+
+    def tensors(self) -> tuple[torch.Tensor, ...]:
+        """Flat tuple for tracing/export: ``xyz, *level_xyz, *group_idx, *interp_idx, *interp_weight,
+        cube_idx, grid_min, cube_size`` (rebuild with :meth:`from_tensors`)."""
+        return (self.xyz, *self.level_xyz, *self.group_idx, *self.interp_idx, *self.interp_weight,
+                self.cube_idx, self.grid_min, self.cube_size)
+
+    @staticmethod
+    def from_tensors(levels: int, tensors: tuple[torch.Tensor, ...]) -> Neighbourhoods:
+        """Inverse of :meth:`tensors` for a backbone with ``levels`` set-abstraction levels."""
+        t = list(tensors)
+        if len(t) != 4 + 4 * levels:
+            raise ValueError(f"expected {4 + 4 * levels} tensors for {levels} levels, got {len(t)}")
+        cut = [1 + levels * i for i in range(5)]
+        return Neighbourhoods(
+            xyz=t[0],
+            level_xyz=tuple(t[cut[0] : cut[1]]),
+            group_idx=tuple(t[cut[1] : cut[2]]),
+            interp_idx=tuple(t[cut[2] : cut[3]]),
+            interp_weight=tuple(t[cut[3] : cut[4]]),
+            cube_idx=t[cut[4]],
+            grid_min=t[cut[4] + 1],
+            cube_size=t[cut[4] + 2],
+        )
+
+    def select(self, i: int) -> Neighbourhoods:
+        """Block ``i`` alone (batch of one)."""
+        return _map(self, lambda t: t[i : i + 1])
+
+
+def _map(nb: Neighbourhoods, fn) -> Neighbourhoods:
+    changes = {}
+    for f in fields(nb):
+        value = getattr(nb, f.name)
+        changes[f.name] = tuple(fn(t) for t in value) if isinstance(value, tuple) else fn(value)
+    return replace(nb, **changes)
+
+
+def stack_neighbourhoods(items: list[Neighbourhoods]) -> Neighbourhoods:
+    """Concatenate batches along the batch axis (all blocks must have the same point count)."""
+    first = items[0]
+    changes = {}
+    for f in fields(first):
+        values = [getattr(nb, f.name) for nb in items]
+        if isinstance(values[0], tuple):
+            changes[f.name] = tuple(torch.cat(level, dim=0) for level in zip(*values))
+        else:
+            changes[f.name] = torch.cat(values, dim=0)
+    return replace(first, **changes)
+
+
+# --------------------------------------------------------------------------------------------
+# single searches (numpy in, numpy out)
+
+
+def _o3c(array: np.ndarray) -> o3c.Tensor:
+    return o3c.Tensor.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
+
+
+def farthest_point_sample(xyz: np.ndarray, num: int) -> np.ndarray:
+    """Indices ``(num,)`` int64 of a farthest-point sample of ``xyz (N, 3)`` that starts at point 0.
+
+    The set is the classic greedy FPS; its order is ascending index (Open3D returns the selection
+    sorted), which is irrelevant to the network. ``num >= N`` returns every point, repeated
+    cyclically up to ``num``.
+    """
+    n = len(xyz)
+    if num >= n:
+        return np.resize(np.arange(n, dtype=np.int64), num)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64)))
+    # carry the point index through the down-sampling in the colour channel (exact in float64)
+    ids = np.arange(n, dtype=np.float64)
+    cloud.colors = o3d.utility.Vector3dVector(np.repeat(ids[:, None] / n, 3, axis=1))
+    picked = cloud.farthest_point_down_sample(num)
+    idx = np.rint(np.asarray(picked.colors)[:, 0] * n).astype(np.int64)
+    if len(idx) < num:  # fewer distinct points than asked (padded blocks repeat points)
+        idx = np.resize(idx, num)
+    return idx
+
+
+def _nns(points: np.ndarray) -> o3c.nns.NearestNeighborSearch:
+    return o3c.nns.NearestNeighborSearch(_o3c(points))
+
+
+def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int,
+               nns: o3c.nns.NearestNeighborSearch | None = None) -> np.ndarray:
+    """``(S, k)`` int64: the ``k`` nearest ``points`` within ``radius`` of each centre, padded with the
+    nearest (a centre with no point in range gets its nearest point, whatever the distance)."""
+    nns = nns or _nns(points)
+    nns.hybrid_index(float(radius))
+    idx, _, counts = nns.hybrid_search(_o3c(centres), float(radius), int(k))
+    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(centres), k)
+    counts = counts.numpy()
+    if (counts == 0).any():
+        empty = np.flatnonzero(counts == 0)
+        nns.knn_index()
+        nearest, _ = nns.knn_search(_o3c(centres[empty]), 1)
+        idx[empty, 0] = nearest.numpy().reshape(-1)
+    missing = idx < 0
+    if missing.any():
+        idx = np.where(missing, idx[:, :1], idx)
+    return idx
+
+
+def three_nn(dense: np.ndarray, coarse: np.ndarray,
+             nns: o3c.nns.NearestNeighborSearch | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(idx (M, 3) int64, weight (M, 3) float32)``: 3 nearest ``coarse`` points of each ``dense`` one."""
+    k = min(3, len(coarse))
+    nns = nns or _nns(coarse)
+    nns.knn_index()
+    idx, d2 = nns.knn_search(_o3c(dense), k)
+    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(dense), k)
+    recip = 1.0 / (np.sqrt(np.maximum(d2.numpy().reshape(len(dense), k), 0.0)) + _EPS)
+    weight = (recip / recip.sum(axis=1, keepdims=True)).astype(np.float32)
+    if k < 3:
+        idx = np.concatenate([idx, np.repeat(idx[:, :1], 3 - k, axis=1)], axis=1)
+        weight = np.concatenate([weight, np.zeros((len(dense), 3 - k), np.float32)], axis=1)
+    return idx, weight
+
+
+def knn(points: np.ndarray, queries: np.ndarray, k: int,
+        nns: o3c.nns.NearestNeighborSearch | None = None) -> np.ndarray:
+    """``(Q, k)`` int64: the ``k`` nearest ``points`` of every query, nearest first (``k > N``: the
+    ``N`` found, repeated cyclically)."""
+    kk = min(k, len(points))
+    nns = nns or _nns(points)
+    nns.knn_index()
+    idx, _ = nns.knn_search(_o3c(queries), kk)
+    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(queries), kk)
+    if kk < k:
+        idx = idx[:, np.resize(np.arange(kk), k)]
+    return idx
+
+
+# --------------------------------------------------------------------------------------------
+# a whole block
+
+
+def cube_neighbours(xyz: np.ndarray, config: ModelConfig,
+                    nns: o3c.nns.NearestNeighborSearch | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(cube_idx (Ns^3, Kc), grid_min (3,), cube_size (3,))`` of a block."""
+    grid_min, cube_size = cube_grid(xyz, config.num_cubes)
+    idx = knn(xyz, cube_centres(grid_min, cube_size, config.num_cubes), config.cube_neighbours, nns)
+    return idx, grid_min, cube_size
+
+
+def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig) -> Neighbourhoods:
+    """Every index tensor the network of ``config`` needs for one block ``xyz (N, 3)`` (batch of 1)."""
+    xyz = np.ascontiguousarray(xyz, dtype=np.float32)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
+        raise ValueError(f"xyz must be a non-empty (N, 3) array, got {xyz.shape}")
+    level_xyz: list[np.ndarray] = []
+    group_idx: list[np.ndarray] = []
+    interp_idx: list[np.ndarray] = []
+    interp_weight: list[np.ndarray] = []
+    nns0 = _nns(xyz)
+    if config.backbone == "pointnet2":
+        spec = config.pointnet2
+        prev, prev_nns = xyz, nns0
+        for num, radius, k in zip(spec.npoints, spec.radii, spec.nsamples):
+            centres = prev[farthest_point_sample(prev, num)]
+            group_idx.append(ball_query(prev, centres, radius, k, prev_nns))
+            centre_nns = _nns(centres)
+            i3, w3 = three_nn(prev, centres, centre_nns)
+            interp_idx.append(i3)
+            interp_weight.append(w3)
+            level_xyz.append(centres)
+            prev, prev_nns = centres, centre_nns
+    cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, nns0)
+
+    def t(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a))[None]
+
+    return Neighbourhoods(
+        xyz=t(xyz),
+        level_xyz=tuple(t(a) for a in level_xyz),
+        group_idx=tuple(t(a) for a in group_idx),
+        interp_idx=tuple(t(a) for a in interp_idx),
+        interp_weight=tuple(t(a) for a in interp_weight),
+        cube_idx=t(cube_idx),
+        grid_min=t(grid_min),
+        cube_size=t(cube_size),
+    )
+
+
+def compute_batch(blocks: list[np.ndarray], config: ModelConfig) -> Neighbourhoods:
+    """:func:`compute_neighbourhoods` of several blocks of equal size, stacked."""
+    return stack_neighbourhoods([compute_neighbourhoods(b, config) for b in blocks])

@@ -1,0 +1,125 @@
+"""The ICM-3D network (backbone + heads), its outputs, and inference helpers.
+
+``forward`` returns logits only; :func:`predict` turns them into probabilities; losses live in
+:mod:`.losses` and decoding in :mod:`.decode` (forward, loss and predict kept apart).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .backbones import build_backbone
+from .config import ModelConfig
+from .heads import CubeScoreHead, SemanticHead, build_category_head
+from .neighbours import Neighbourhoods
+
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass
+class NetworkOutputs:
+    """Logits of a batch of ``B`` blocks of ``N`` points.
+
+    - ``proj_logits (B, N, 3, Ns)`` (project paradigm, else ``None``): axis ``0/1/2`` = x/y/z.
+    - ``flat_logits (B, N, Ns^3)`` (flatten paradigm, else ``None``): column ``a*Ns^2 + b*Ns + c``.
+    - ``score_logits (B, Ns^3)``: cube scores, flat cube order.
+    - ``sem_logits (B, N, num_classes)``.
+    """
+
+    score_logits: torch.Tensor
+    sem_logits: torch.Tensor
+    proj_logits: torch.Tensor | None = None
+    flat_logits: torch.Tensor | None = None
+
+
+@dataclass
+class Predictions:
+    """Probabilities (float32), same layouts as :class:`NetworkOutputs`: ``proj``/``flat`` sigmoid,
+    ``cube_score`` sigmoid, ``sem_prob`` softmax over classes."""
+
+    cube_score: torch.Tensor
+    sem_prob: torch.Tensor
+    proj: torch.Tensor | None = None
+    flat: torch.Tensor | None = None
+
+    def select(self, i: int) -> Predictions:
+        """Block ``i`` without the batch axis (what :func:`.decode.decode_block` takes)."""
+        return Predictions(
+            cube_score=self.cube_score[i],
+            sem_prob=self.sem_prob[i],
+            proj=None if self.proj is None else self.proj[i],
+            flat=None if self.flat is None else self.flat[i],
+        )
+
+
+class ICM3DNetwork(nn.Module):
+    """``features (B, N, in_channels)`` + :class:`Neighbourhoods` -> :class:`NetworkOutputs`."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.paradigm = config.paradigm
+        self.backbone = build_backbone(config)
+        channels = config.feature_channels
+        self.category = build_category_head(config)
+        self.score = CubeScoreHead(channels, config.score_widths, config.num_cubes, config.score_cube_coords)
+        self.semantic = SemanticHead(channels, config.semantic_widths, config.num_classes)
+
+    def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
+        feats = self.backbone(features, nb)
+        category = self.category(feats)
+        return NetworkOutputs(
+            score_logits=self.score(feats, nb.cube_idx),
+            sem_logits=self.semantic(feats),
+            proj_logits=category if self.paradigm == "project" else None,
+            flat_logits=category if self.paradigm == "flatten" else None,
+        )
+
+
+def build_network(config: ModelConfig) -> ICM3DNetwork:
+    return ICM3DNetwork(config)
+
+
+def predict(outputs: NetworkOutputs) -> Predictions:
+    """Probabilities from logits (always float32)."""
+    return Predictions(
+        cube_score=torch.sigmoid(outputs.score_logits.float()),
+        sem_prob=torch.softmax(outputs.sem_logits.float(), dim=-1),
+        proj=None if outputs.proj_logits is None else torch.sigmoid(outputs.proj_logits.float()),
+        flat=None if outputs.flat_logits is None else torch.sigmoid(outputs.flat_logits.float()),
+    )
+
+
+def precision_context(precision: str, device: torch.device | str = "cpu") -> contextlib.AbstractContextManager:
+    """``fp32``: nothing; ``bf16``: autocast matmuls to bfloat16 (AMX/AVX512-BF16 CPUs run them
+    several times faster; reductions and the outputs stay float32)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+
+
+def cast_inputs(features: torch.Tensor, nb: Neighbourhoods, dtype: torch.dtype) -> tuple[torch.Tensor, Neighbourhoods]:
+    """Features and the float tensors of ``nb`` (coordinates, weights) in ``dtype``; indices untouched."""
+    if features.dtype == dtype:
+        return features, nb
+    return features.to(dtype), nb.cast(dtype)
+
+
+def infer(network: nn.Module, features: torch.Tensor, nb: Neighbourhoods, precision: str = "fp32") -> Predictions:
+    """Inference of a batch (no autograd; call ``network.eval()`` or use :func:`.fold.to_inference`).
+
+    ``precision="bf16"`` autocasts a float32 network; a network already cast to bfloat16
+    (``to_inference(net, dtype=torch.bfloat16)``) runs in pure bf16 with ``precision="fp32"`` or
+    ``"bf16"`` alike, its inputs cast to match.
+    """
+    dtype = next(network.parameters()).dtype
+    features, nb = cast_inputs(features, nb, dtype)
+    if dtype != torch.float32:
+        precision = "fp32"  # already reduced precision: no autocast on top
+    with torch.inference_mode(), precision_context(precision, features.device):
+        return predict(network(features, nb))

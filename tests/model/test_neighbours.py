@@ -1,0 +1,111 @@
+"""Compiled neighbour searches against the naive pure-torch references."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from icm3d_cli.model import neighbours as nbm
+from icm3d_cli.model import reference as ref
+from icm3d_cli.model.grid import cube_centres, cube_grid
+
+from .conftest import make_block, small_pointnet, small_pointnet2
+
+
+def _cloud(n=800, seed=0):
+    rng = np.random.default_rng(seed)
+    return (rng.random((n, 3)) * [1.0, 1.0, 2.0]).astype(np.float32)
+
+
+def test_fps_matches_naive_set():
+    xyz = _cloud()
+    got = nbm.farthest_point_sample(xyz, 200)
+    want = ref.fps_naive(torch.from_numpy(xyz), 200).numpy()
+    assert got.dtype == np.int64 and len(got) == 200
+    assert set(got.tolist()) == set(want.tolist())
+    assert 0 in set(got.tolist())
+
+
+def test_fps_more_samples_than_points_repeats():
+    xyz = _cloud(10)
+    got = nbm.farthest_point_sample(xyz, 25)
+    assert len(got) == 25 and set(got.tolist()) == set(range(10))
+
+
+def test_fps_on_padded_block_keeps_its_size():
+    """Inference pads small blocks by repeating points: fewer distinct points than samples."""
+    distinct = _cloud(300)
+    padded = distinct[np.arange(1000) % 300]
+    got = nbm.farthest_point_sample(padded, 512)
+    assert len(got) == 512 and set(padded[got].view("f4,f4,f4").ravel().tolist()) == set(distinct.view("f4,f4,f4").ravel().tolist())
+
+
+def test_ball_query_matches_naive():
+    xyz = _cloud()
+    centres = xyz[nbm.farthest_point_sample(xyz, 100)]
+    got = nbm.ball_query(xyz, centres, 0.15, 16)
+    want = ref.ball_query_naive(torch.from_numpy(xyz), torch.from_numpy(centres), 0.15, 16).numpy()
+    assert got.shape == (100, 16)
+    np.testing.assert_array_equal(np.sort(got, 1), np.sort(want, 1))
+    # padding repeats the nearest point (the centre itself)
+    d = np.linalg.norm(xyz[got] - centres[:, None], axis=-1)
+    assert (d <= 0.15 + 1e-6).all() and np.allclose(d[:, 0], 0)
+
+
+def test_ball_query_far_centre_gets_nearest_point():
+    xyz = _cloud(50)
+    far = np.array([[10.0, 10.0, 10.0]], np.float32)
+    got = nbm.ball_query(xyz, far, 0.1, 4)
+    nearest = np.argmin(np.linalg.norm(xyz - far, axis=1))
+    assert (got == nearest).all()
+
+
+def test_three_nn_matches_naive():
+    xyz = _cloud()
+    coarse = xyz[nbm.farthest_point_sample(xyz, 64)]
+    idx, w = nbm.three_nn(xyz, coarse)
+    ridx, rw = ref.three_nn_naive(torch.from_numpy(xyz), torch.from_numpy(coarse))
+    np.testing.assert_array_equal(idx, ridx.numpy())
+    np.testing.assert_allclose(w, rw.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(w.sum(1), 1.0, rtol=1e-5)
+
+
+def test_three_nn_with_two_coarse_points_pads_zero_weight():
+    xyz = _cloud(20)
+    idx, w = nbm.three_nn(xyz, xyz[:2])
+    assert idx.shape == (20, 3) and np.allclose(w[:, 2], 0) and np.allclose(w.sum(1), 1)
+
+
+def test_knn_matches_naive():
+    xyz = _cloud()
+    gmin, size = cube_grid(xyz, 8)
+    q = cube_centres(gmin, size, 8)
+    got = nbm.knn(xyz, q, 32)
+    want = ref.knn_naive(torch.from_numpy(xyz), torch.from_numpy(q), 32).numpy()
+    np.testing.assert_array_equal(np.sort(got, 1), np.sort(want, 1))
+
+
+def test_compute_neighbourhoods_matches_naive_pipeline():
+    xyz, *_ = make_block(n=1024, seed=3)
+    config = small_pointnet2(num_cubes=10)
+    fast = nbm.compute_neighbourhoods(xyz, config)
+    slow = ref.neighbourhoods_naive(xyz, config)
+    assert fast.batch_size == 1
+    for level in range(4):
+        a = fast.level_xyz[level][0].numpy()
+        b = slow.level_xyz[level][0].numpy()
+        # same sampled set (order may differ): compare sorted rows
+        np.testing.assert_array_equal(a[np.lexsort(a.T)], b[np.lexsort(b.T)])
+        assert fast.group_idx[level].shape == slow.group_idx[level].shape
+        assert fast.interp_idx[level].shape == (1, len(fast.xyz[0]) if level == 0 else config.pointnet2.npoints[level - 1], 3)
+    np.testing.assert_array_equal(np.sort(fast.cube_idx[0].numpy(), 1), np.sort(slow.cube_idx[0].numpy(), 1))
+    assert fast.cube_idx.shape == (1, 1000, 32)
+
+
+def test_pointnet_neighbourhoods_have_no_levels_and_stack():
+    xyz, *_ = make_block(n=512, seed=1)
+    config = small_pointnet(points=512)
+    nb = nbm.compute_batch([xyz, xyz[::-1].copy()], config)
+    assert nb.level_xyz == () and nb.batch_size == 2
+    assert nb.cube_idx.shape == (2, config.num_cube_total, 32)
+    assert nb.select(1).xyz.shape == (1, 512, 3)

@@ -1,0 +1,47 @@
+"""Training end to end on one block: the loss falls and the decoded instances are the block's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from icm3d_cli.model.decode import DecodeSettings, decode_block
+from icm3d_cli.model.losses import LossWeights, compute_losses
+from icm3d_cli.model.network import build_network, infer
+from icm3d_cli.model.neighbours import compute_neighbourhoods
+from icm3d_cli.model.targets import build_targets
+
+from .conftest import make_block, small_pointnet, small_pointnet2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backbone, paradigm", [("pointnet2", "project"), ("pointnet", "flatten")])
+def test_overfit_one_block(backbone, paradigm):
+    torch.manual_seed(0)
+    make = small_pointnet2 if backbone == "pointnet2" else small_pointnet
+    config = make(points=1024, num_cubes=10, paradigm=paradigm)
+    xyz, feats, instance, semantic = make_block(n=1024, num_instances=4, seed=0)
+    nb = compute_neighbourhoods(xyz, config)
+    targets = build_targets(xyz, instance, semantic, config)
+    features = torch.from_numpy(feats)[None]
+    net = build_network(config)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    weights = LossWeights(score_pos_weight=20.0)  # few positive cubes among Ns^3: speeds this test up
+    losses = []
+    for _ in range(250):
+        net.train()
+        terms = compute_losses(net(features, nb), [targets], weights)
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+        losses.append(float(terms["total"].detach()))
+    assert np.mean(losses[-10:]) < 0.1 * np.mean(losses[:10])
+    pred = infer(net.eval(), features, nb).select(0)
+    found = decode_block(pred, DecodeSettings.from_config(config))
+    for k in targets.instance_ids:
+        gt = set(np.flatnonzero(instance == k).tolist())
+        ious = [len(gt & set(i.points.tolist())) / len(gt | set(i.points.tolist())) for i in found]
+        assert ious and max(ious) >= 0.5, f"instance {k} not found (IoUs {ious})"
+        best = found[int(np.argmax(ious))]
+        assert best.class_id == semantic[instance == k][0]

@@ -1,0 +1,174 @@
+"""Targets from ground truth, the oracle decode, and the decoder's rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from icm3d_cli.model.config import ModelConfig
+from icm3d_cli.model.decode import (DecodeSettings, decode_block, greedy_nms, instance_labels, mask_iou,
+                                    matrix_nms)
+from icm3d_cli.model.grid import cube_grid
+from icm3d_cli.model.network import Predictions
+from icm3d_cli.model.targets import build_targets
+
+from .conftest import make_block
+
+
+def _naive_boxes(xyz, instance, ns, factor):
+    """Per instance, the set of flat cubes its centre region touches, by testing every cube."""
+    gmin, size = cube_grid(xyz, ns)
+    out = {}
+    for k in np.unique(instance[instance > 0]):
+        pts = xyz[instance == k].astype(np.float64)
+        c = pts.mean(0)
+        half = 0.5 * factor * (pts.max(0) - pts.min(0))
+        cubes = set()
+        for a in range(ns):
+            for b in range(ns):
+                for cc in range(ns):
+                    lo = gmin + np.array([a, b, cc]) * size
+                    hi = lo + size
+                    if (np.all(hi > c - half) and np.all(lo <= c + half)) or np.all((c >= lo) & (c < hi)):
+                        cubes.add((a * ns + b) * ns + cc)
+        out[int(k)] = cubes
+    return out
+
+
+def _iou(a, b):
+    a, b = set(a.tolist()), set(b.tolist())
+    return len(a & b) / len(a | b)
+
+
+def _oracle(targets, semantic, num_classes, paradigm="project"):
+    sem = np.where(semantic >= 0, semantic, 0)
+    return Predictions(
+        cube_score=targets.score,
+        sem_prob=torch.nn.functional.one_hot(torch.from_numpy(sem).long(), num_classes).float(),
+        proj=targets.proj if paradigm == "project" else None,
+        flat=targets.flat if paradigm == "flatten" else None,
+    )
+
+
+def test_targets_match_a_cube_by_cube_reference():
+    config = ModelConfig(num_cubes=10)
+    xyz, _, instance, semantic = make_block(n=1500, seed=2)
+    t = build_targets(xyz, instance, semantic, config, with_flatten=True)
+    boxes = _naive_boxes(xyz, instance, 10, 0.2)
+    flat = t.flat.numpy()
+    for k, cubes in boxes.items():
+        pts = np.flatnonzero(instance == k)
+        cols = np.flatnonzero(flat[pts[0]])
+        assert set(cols.tolist()) == cubes
+        assert (flat[pts] == flat[pts[0]]).all()
+    assert (flat[instance == 0] == 0).all()
+    assert set(np.flatnonzero(t.score.numpy()).tolist()) == set().union(*boxes.values())
+    assert t.flat_cols.tolist() == sorted(set().union(*boxes.values()))
+
+
+def test_project_product_equals_flatten_targets():
+    config = ModelConfig()
+    xyz, _, instance, semantic = make_block(n=2048, seed=4)
+    t = build_targets(xyz, instance, semantic, config, with_flatten=True)
+    p = t.proj.numpy()
+    ns = config.num_cubes
+    product = (p[:, 0, :, None, None] * p[:, 1, None, :, None] * p[:, 2, None, None, :]).reshape(len(xyz), -1)
+    np.testing.assert_array_equal(product, t.flat.numpy())
+    np.testing.assert_array_equal(t.flat_col_targets.numpy(), t.flat.numpy()[:, t.flat_cols.numpy()])
+    assert t.flat.shape == (2048, ns ** 3)
+    assert build_targets(xyz, instance, semantic, config).flat is None  # not materialised unless asked
+
+
+def test_centre_sampling_always_holds_the_centroid_cube_and_grows_with_factor():
+    xyz, _, instance, semantic = make_block(n=2048, seed=6)
+    small = build_targets(xyz, instance, semantic, ModelConfig(centre_sampling=0.01))
+    big = build_targets(xyz, instance, semantic, ModelConfig(centre_sampling=1.0))
+    gmin, size = cube_grid(xyz, 20)
+    for k, c in zip(small.instance_ids, small.centroid):
+        idx = np.floor((c - gmin) / size).astype(int)
+        row = list(small.instance_ids).index(k)
+        assert (small.cube_lo[row] <= idx).all() and (idx <= small.cube_hi[row]).all()
+    assert big.score.sum() > small.score.sum() >= len(small.instance_ids)
+
+
+@pytest.mark.parametrize("paradigm", ["project", "flatten"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_oracle_targets_decode_to_ground_truth(paradigm, seed):
+    config = ModelConfig(paradigm=paradigm)
+    xyz, _, instance, semantic = make_block(n=4096, num_instances=5, seed=seed)
+    t = build_targets(xyz, instance, semantic, config, with_flatten=paradigm == "flatten")
+    found = decode_block(_oracle(t, semantic, config.num_classes, paradigm), DecodeSettings.from_config(config))
+    assert len(found) == len(t.instance_ids)
+    for k in t.instance_ids:
+        gt = np.flatnonzero(instance == k)
+        best = max(found, key=lambda inst: _iou(inst.points, gt))
+        assert _iou(best.points, gt) >= 0.99
+        assert best.class_id == semantic[gt[0]]
+        assert best.score == pytest.approx(1.0)
+    labels, scores = instance_labels(len(xyz), found)
+    assert (labels[instance == 0] == 0).all() and (scores[labels > 0] > 0.99).all()
+
+
+def test_decode_min_points_threshold_and_cap():
+    n, ns = 300, 4
+    proj = torch.zeros(n, 3, ns)
+    proj[:200, :, 0] = 1.0  # instance A: cube (0,0,0), 200 points
+    proj[200:205, :, 1] = 1.0  # instance B: only 5 points
+    score = torch.zeros(ns ** 3)
+    score[0] = 0.9
+    score[(1 * ns + 1) * ns + 1] = 0.8
+    pred = Predictions(cube_score=score, sem_prob=torch.ones(n, 2) / 2, proj=proj)
+    out = decode_block(pred, DecodeSettings(min_points=10))
+    assert len(out) == 1 and len(out[0].points) == 200 and out[0].cube == 0
+    assert len(decode_block(pred, DecodeSettings(min_points=3))) == 2
+    assert decode_block(pred, DecodeSettings(score_threshold=0.95)) == []
+    capped = decode_block(pred, DecodeSettings(min_points=3, max_candidates=1))
+    assert len(capped) == 1 and capped[0].cube == 0
+
+
+def test_decode_untrained_model_cost_is_capped():
+    torch.manual_seed(0)
+    n, ns = 2048, 20
+    pred = Predictions(cube_score=torch.rand(ns ** 3) * 0.5 + 0.5, sem_prob=torch.rand(n, 4), proj=torch.rand(n, 3, ns))
+    out = decode_block(pred, DecodeSettings(max_candidates=50))
+    assert len(out) <= 50
+    owners = np.concatenate([i.points for i in out]) if out else np.zeros(0)
+    assert len(owners) == len(set(owners.tolist()))  # a point belongs to at most one instance
+
+
+def test_nms_suppresses_overlaps_and_points_go_to_one_instance():
+    n = 100
+    flat = torch.zeros(n, 8)
+    flat[:60, 0] = 0.9
+    flat[10:60, 1] = 0.95  # IoU 50/60 with cube 0: suppressed by greedy NMS at 0.3
+    flat[50:100, 2] = 0.8  # IoU 10/100 with cube 0: kept
+    score = torch.tensor([0.9, 0.5, 0.7, 0, 0, 0, 0, 0])
+    pred = Predictions(cube_score=score, sem_prob=torch.ones(n, 2), flat=flat)
+    out = decode_block(pred, DecodeSettings(min_points=5), num_cubes=2)
+    assert [i.cube for i in out] == [0, 2]
+    owned = np.concatenate([i.points for i in out])
+    assert len(owned) == len(set(owned.tolist()))
+    # points 50..59 are in both kept masks: they go where the soft mask is higher (cube 0: 0.9 > 0.8)
+    assert set(range(50, 60)) <= set(out[0].points.tolist())
+    matrix = decode_block(pred, DecodeSettings(min_points=5, nms="matrix", matrix_keep=0.3), num_cubes=2)
+    assert [i.cube for i in matrix] == [0, 2]
+
+
+def test_nms_helpers_against_loops():
+    rng = np.random.default_rng(0)
+    binary = torch.from_numpy(rng.random((6, 40)) > 0.5)  # (M, N)
+    iou = mask_iou(binary).numpy()
+    for i in range(6):
+        for j in range(6):
+            a, b = binary[i].numpy(), binary[j].numpy()
+            assert iou[i, j] == pytest.approx((a & b).sum() / max((a | b).sum(), 1))
+    keep = greedy_nms(iou, 0.3)
+    kept = []
+    for i in range(6):
+        if all(iou[k, i] <= 0.3 for k in kept):
+            kept.append(i)
+    assert keep.tolist() == kept
+    dup = np.array([[1.0, 1.0], [1.0, 1.0]])
+    keep_m, decayed = matrix_nms(dup, np.array([0.9, 0.8]), 0.1)
+    assert keep_m.tolist() == [0] and decayed[1] == pytest.approx(0.0)
