@@ -22,11 +22,9 @@ BACKBONE_NAMES = ("pointnet2", "pointnet")
 PARADIGMS = ("project", "flatten")
 NMS_KINDS = ("greedy", "matrix")
 
-DEFAULT_FEATURES = (
-    "x_centred", "y_centred", "z_centred",  # block-centred coordinates
-    "r", "g", "b",  # rgb / 255
-    "x_scan", "y_scan", "z_scan",  # coordinates divided by the scan's extent
-)
+# The feature columns, in order, as data.blocks.BlockConfig.feature_names names them: block-local
+# x, y, z; rgb / 255; scan-local coordinates divided by the scan's extent.
+DEFAULT_FEATURES = ("x", "y", "z", "r", "g", "b", "x_norm", "y_norm", "z_norm")
 S3DIS_CLASS_NAMES = (
     "ceiling", "floor", "wall", "beam", "column", "window", "door",
     "table", "chair", "sofa", "bookcase", "board", "clutter",
