@@ -88,3 +88,45 @@ def render_views(
         fig.savefig(tmp, format="png")
     plt.close(fig)
     return Path(path)
+
+
+def plot_curves(metrics_jsonl: str | Path, path: str | Path) -> Path | None:
+    """Training curves from a run's ``metrics.jsonl``: loss terms (left) and validation metrics
+    (right) over steps, written atomically. None when the log holds no training line yet."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from icm3d_cli.io.atomic import atomic_path
+
+    rows = [json.loads(ln) for ln in Path(metrics_jsonl).read_text(encoding="utf-8").splitlines() if ln.strip()]
+    train = [r for r in rows if r.get("kind") == "train"]
+    val = [r for r in rows if r.get("kind") == "val"]
+    if not train:
+        return None
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=100)
+    for key in ("total", "score", "category", "semantic"):
+        if key in train[0]:
+            left.plot([r["step"] for r in train], [r[key] for r in train], label=key)
+    left.set_xlabel("step")
+    left.set_ylabel("loss")
+    left.set_yscale("log")
+    left.legend()
+    left.set_title("training loss")
+    for key in ("AP50", "AP", "mCov", "mIoU"):
+        pts = [(r["step"], r[key]) for r in val if r.get(key) is not None]
+        if pts:
+            right.plot(*zip(*pts), marker="o", label=key)
+    right.set_xlabel("step")
+    right.set_ylim(0, 1)
+    right.set_title("validation (class-agnostic AP/AP50/mCov; mIoU)")
+    if val:
+        right.legend()
+    fig.tight_layout()
+    with atomic_path(path, overwrite=True) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return Path(path)

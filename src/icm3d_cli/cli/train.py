@@ -2,19 +2,81 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from icm3d_cli.cli.console import not_built, report_errors
+from icm3d_cli.cli.console import info, report_errors, settings, stderr
 
 
 def train(
-    data: Annotated[str, typer.Option("--data", help="Dataset spec: synthetic:indoor, scannet:PATH, s3dis:PATH, folder:PATH.")],
-    out: Annotated[Path, typer.Option("-o", "--out", help="Run folder (config, checkpoints, metrics).")],
-    config: Annotated[Path | None, typer.Option("-c", "--config", help="TOML config file.")] = None,
+    data: Annotated[str | None, typer.Option("--data", help="Training data: synthetic:indoor[:N], synthetic:tabletop[:N], scannet:PATH, s3dis:PATH, folder:PATH (overrides data.train).")] = None,
+    out: Annotated[Path, typer.Option("-o", "--out", help="Run folder: config.toml, metrics.jsonl, curves.png, checkpoints/{last,best}.")] = Path("runs/train"),
+    val: Annotated[str | None, typer.Option("--val", help="Validation data spec (default: rooms held out of --data).")] = None,
+    config: Annotated[Path | None, typer.Option("-c", "--config", help="TOML config (see configs/); --set and the options here override it.")] = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help="Override any config key: --set optim.lr=3e-4 (repeatable).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from checkpoints/last.")] = False,
+    steps: Annotated[int | None, typer.Option("--steps", help="Total optimisation steps (optim.steps).")] = None,
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Total steps as epochs: one epoch = one block per training scan.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Seed of weights, block sampling and splits (run.seed).")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes (run.workers; 0 = in the main process).")] = None,
 ) -> None:
-    """Train an ICM-3D model on labelled scans."""
+    """Train an ICM-3D model on labelled scans.
+
+    The resolved config is saved in the run and inside every model folder. Ctrl-C saves
+    checkpoints/last and exits with 130; --resume continues from it and ends where an
+    uninterrupted run would. Runs under torchrun for data-parallel training (rank 0 writes).
+    """
     with report_errors():
-        not_built("train", "needs the ICM-3D core and the data loaders")
+        from icm3d_cli.cli.console import configure_torch
+        from icm3d_cli.config import resolve_config
+        from icm3d_cli.errors import UsageError
+
+        sets = list(overrides or [])
+        if data:
+            sets.append(f'data.train="{data}"')
+        if val:
+            sets.append(f'data.val="{val}"')
+        if steps is not None and epochs is not None:
+            raise UsageError("give --steps or --epochs, not both")
+        if steps is not None:
+            sets.append(f"optim.steps={steps}")
+        if seed is not None:
+            sets.append(f"run.seed={seed}")
+        if workers is not None:
+            sets.append(f"run.workers={workers}")
+        if resume and config is None and not overrides and (out / "config.toml").exists():
+            config = out / "config.toml"
+        cfg = resolve_config(config, sets)
+        if epochs is not None:
+            from icm3d_cli.data.datasets import open_dataset
+
+            scans = len(open_dataset(cfg.data.train, seed=cfg.data.synthetic_seed))
+            cfg = resolve_config(config, [*sets, f"optim.steps={max(1, epochs * scans // cfg.optim.batch_size)}"])
+        configure_torch()
+        from icm3d_cli.pipeline.train import train as run_training
+
+        command = "icm3d train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else ""
+        state = _with_progress(lambda progress: run_training(cfg, out, resume=resume, device=settings.device,
+                                                             progress=progress, log=info, command=command), cfg.optim.steps)
+        best = f"; best {cfg.validation.best_metric} {state.best:.3f} at step {state.best_step}" if state.best is not None else ""
+        info(f"done: {state.step} steps in {state.seconds / 60:.1f} min{best}; model folders in {out / 'checkpoints'}")
+
+
+def _with_progress(run, total: int):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    if settings.quiet:
+        return run(None)
+    columns = (TextColumn("step {task.completed}/{task.total}"), BarColumn(), TextColumn("{task.fields[terms]}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=stderr, transient=False) as bar:
+        task = bar.add_task("train", total=total, terms="")
+
+        def progress(step: int, steps: int, terms: dict[str, float]) -> None:
+            text = " ".join(f"{k} {v:.3f}" for k, v in terms.items() if k != "lr") + f" lr {terms['lr']:.1e}"
+            bar.update(task, completed=step, terms=text)
+
+        return run(progress)

@@ -160,7 +160,7 @@ def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int,
     nns = nns or _nns(points)
     nns.hybrid_index(float(radius))
     idx, _, counts = nns.hybrid_search(_o3c(centres), float(radius), int(k))
-    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(centres), k)
+    idx = idx.numpy().astype(np.int64).reshape(len(centres), k)  # a copy: no Open3D memory outlives the call
     counts = counts.numpy()
     if (counts == 0).any():
         empty = np.flatnonzero(counts == 0)
@@ -180,7 +180,7 @@ def three_nn(dense: np.ndarray, coarse: np.ndarray,
     nns = nns or _nns(coarse)
     nns.knn_index()
     idx, d2 = nns.knn_search(_o3c(dense), k)
-    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(dense), k)
+    idx = idx.numpy().astype(np.int64).reshape(len(dense), k)  # a copy: no Open3D memory outlives the call
     recip = 1.0 / (np.sqrt(np.maximum(d2.numpy().reshape(len(dense), k), 0.0)) + _EPS)
     weight = (recip / recip.sum(axis=1, keepdims=True)).astype(np.float32)
     if k < 3:
@@ -197,7 +197,7 @@ def knn(points: np.ndarray, queries: np.ndarray, k: int,
     nns = nns or _nns(points)
     nns.knn_index()
     idx, _ = nns.knn_search(_o3c(queries), kk)
-    idx = idx.numpy().astype(np.int64, copy=False).reshape(len(queries), kk)
+    idx = idx.numpy().astype(np.int64).reshape(len(queries), kk)  # a copy: no Open3D memory outlives the call
     if kk < k:
         idx = idx[:, np.resize(np.arange(kk), k)]
     return idx

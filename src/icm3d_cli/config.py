@@ -1,0 +1,244 @@
+"""The training configuration: one typed, frozen structure, TOML in and TOML out.
+
+Sections: ``model`` (:class:`~icm3d_cli.model.config.ModelConfig`; its class list comes from the
+data), ``blocks`` (:class:`~icm3d_cli.data.blocks.BlockConfig`), ``augment``
+(:class:`~icm3d_cli.data.blocks.AugmentConfig`), ``loss`` (:class:`~icm3d_cli.model.losses.LossWeights`),
+``optim``, ``data``, ``validation`` and ``run``. No inheritance chains: a file states what differs
+from the defaults, and ``--set section.key=value`` overrides any key. An unknown key is an error
+that names it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from icm3d_cli.data.blocks import AugmentConfig, BlockConfig
+from icm3d_cli.errors import UsageError
+from icm3d_cli.model.config import ConfigError, ModelConfig
+from icm3d_cli.model.losses import LossWeights
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam, learning rate multiplied by ``lr_decay`` every ``lr_decay_steps`` steps (the paper:
+    1e-3 halved every 300k iterations, batch 4)."""
+
+    lr: float = 1e-3
+    lr_decay: float = 0.5
+    lr_decay_steps: int = 3000
+    weight_decay: float = 0.0
+    batch_size: int = 4
+    steps: int = 1000
+    grad_clip: float = 10.0
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """``train``/``val``: dataset specs (see ``data.datasets``). Without ``val``, rooms of
+    ``train`` are held out: ``val_rooms`` by name or prefix, else ``val_fraction`` of them.
+    ``synthetic_seed``/``val_synthetic_seed`` pick the generated scans of synthetic specs.
+    ``stuff_as_instances``: keep wall/floor/ceiling as instance targets (default: semantic only)."""
+
+    train: str = "synthetic:indoor:64"
+    val: str = ""
+    val_rooms: tuple[str, ...] = ()
+    val_fraction: float = 0.15
+    synthetic_seed: int = 0
+    val_synthetic_seed: int = 1
+    stuff_as_instances: bool = False
+    cache_scans: int = 64
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Validation every ``every`` steps on at most ``max_scans`` scans; ``best_metric`` (a dotted
+    path into the evaluate output, higher is better) picks ``checkpoints/best``."""
+
+    every: int = 250
+    max_scans: int = 4
+    best_metric: str = "class_agnostic.AP50"
+    min_points: int = 100
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    seed: int = 0
+    log_every: int = 10
+    workers: int = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    blocks: BlockConfig = field(default_factory=BlockConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    loss: LossWeights = field(default_factory=lambda: LossWeights(score_pos_weight=15.0))
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        return _build(cls, data, "")
+
+    def with_data_classes(self, class_names: tuple[str, ...]) -> "TrainConfig":
+        """The config with the model's classes and block settings made to match the data."""
+        model = self.model.replace(
+            class_names=tuple(class_names), num_classes=len(class_names),
+            feature_names=self.blocks.feature_names, in_channels=self.blocks.num_features,
+            points_per_block=self.blocks.num_points, block_size=self.blocks.block_size,
+            block_stride=self.blocks.stride,
+        )
+        return dataclasses.replace(self, model=model)
+
+
+# --- dict <-> dataclasses ---------------------------------------------------------------------
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise UsageError(f"config: {prefix.rstrip('.') or 'top level'} must be a table")
+    if cls is ModelConfig:
+        try:
+            defaults = ModelConfig().to_dict()
+            return ModelConfig.from_dict(_merge(defaults, data))
+        except ConfigError as e:
+            raise UsageError(f"config: model.{e}") from None
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise UsageError(f"config: unknown key {prefix}{unknown[0]} (known in {prefix.rstrip('.') or 'top level'}: {', '.join(names)})")
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for name, value in data.items():
+        hint = hints[name]
+        key = f"{prefix}{name}"
+        if dataclasses.is_dataclass(hint):
+            values[name] = _build(hint, value, key + ".")
+        else:
+            values[name] = _convert(hint, value, key)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"config: {prefix.rstrip('.') or 'top level'}: {e}") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _convert(hint: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise UsageError(f"config: {key} must be a list, got {value!r}")
+        args = typing.get_args(hint)
+        inner = args[0] if args else Any
+        return tuple(_convert(inner, v, key) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise UsageError(f"config: {key} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UsageError(f"config: {key} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise UsageError(f"config: {key} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise UsageError(f"config: {key} must be a string, got {value!r}")
+        return value
+    return value
+
+
+# --- TOML ---------------------------------------------------------------------------------------
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UsageError(f"no such config file {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"{path}: invalid TOML ({e})") from None
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``optim.lr=3e-4`` -> (["optim", "lr"], 0.0003); the value is read as TOML, else a string."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise UsageError(f"--set expects KEY=VALUE, got {text!r}")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return [p for p in key.strip().split(".")], value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    out = _merge({}, data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UsageError(f"--set {text}: {part} is not a section")
+        node[path[-1]] = value
+    return out
+
+
+def resolve_config(config_file: Path | None, overrides: list[str]) -> TrainConfig:
+    """Defaults, then the file, then ``--set`` overrides, validated."""
+    data = load_toml(config_file) if config_file else {}
+    return TrainConfig.from_dict(apply_overrides(data, overrides))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def to_toml(data: dict[str, Any], prefix: str = "") -> str:
+    """Nested dicts of scalars and lists as TOML (tables after the plain keys of each level)."""
+    plain = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    lines = ([f"[{prefix}]"] if prefix and plain else []) + plain
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out += ("\n" if out else "") + to_toml(v, f"{prefix}.{k}" if prefix else k)
+    return out

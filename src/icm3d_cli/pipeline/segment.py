@@ -1,0 +1,249 @@
+"""One scan through the network: voxel thinning → tiles → neighbourhoods → network → decode →
+block merging → labels on every original point, in the original order.
+
+The network sees the scan thinned to one point per ``voxel_size`` cube (the first point of each
+cube, in file order), so the cost grows with the scanned area, not with the raw point count; the
+labels of each kept point go back to every point of its cube. The model config has no voxel
+size yet, so :class:`SegmentOptions` holds it; the default is ``block_size / 50`` (2 cm for the
+usual 1 m blocks): a flat 1 m x 1 m patch then holds 2500 voxels, about what a 4096-point network
+input samples from a training column, so thinning changes the density the network sees little.
+Points with non-finite coordinates are in no block and stay unlabelled (instance 0, semantic -1,
+score 0). ``min_points`` counts thinned points (voxels), as the network saw them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.pipeline.merge import BlockPrediction, merge_blocks
+from icm3d_cli.scan import InstanceInfo, Scan, Segmentation
+
+if TYPE_CHECKING:
+    from icm3d_cli.data.blocks import BlockConfig
+    from icm3d_cli.pipeline.models import Model
+
+Progress = Callable[[int, int], None]
+
+VOXELS_PER_BLOCK = 50  # default voxel size = block_size / this
+MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) is a unit mistake
+UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Inference settings; ``None`` means the model's own default (block size, stride, score
+    threshold, NMS IoU, minimum instance size) or, for ``voxel_size``, ``block_size / 50``.
+    ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
+    the input's own coordinates."""
+
+    block_size: float | None = None
+    stride: float | None = None
+    score_threshold: float | None = None
+    nms_iou: float | None = None
+    min_points: int | None = None
+    voxel_size: float | None = None
+    merge_voxel_size: float = 0.05
+    merge_overlap: float = 0.2
+    batch_size: int = 2
+    seed: int = 0
+    scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("block_size", "stride", "voxel_size"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > (0 if name != "voxel_size" else -1e-12)):
+                raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
+        for name in ("score_threshold", "nms_iou"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
+        if self.min_points is not None and self.min_points < 1:
+            raise UsageError(f"--min-points must be at least 1, got {self.min_points}")
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise UsageError(f"--scale must be a positive number, got {self.scale}")
+        if self.batch_size < 1:
+            raise UsageError(f"batch size must be at least 1, got {self.batch_size}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def resolved(self, model: Model) -> dict[str, Any]:
+        """Every setting as used with ``model`` (model defaults filled in), for the JSON summary."""
+        blocks = self.block_config(model)
+        cfg = model.config
+        return {
+            "block_size": blocks.block_size,
+            "stride": blocks.stride,
+            "points_per_block": blocks.num_points,
+            "voxel_size": self.voxel(model),
+            "score_threshold": cfg.score_threshold if self.score_threshold is None else self.score_threshold,
+            "nms_iou": cfg.nms_iou if self.nms_iou is None else self.nms_iou,
+            "min_points": self.min_instance_points(model),
+            "mask_threshold": cfg.mask_threshold,
+            "merge_voxel_size": self.merge_voxel_size,
+            "merge_overlap": self.merge_overlap,
+            "scale": self.scale,
+            "seed": self.seed,
+            "precision": model.precision,
+        }
+
+    def block_config(self, model: Model) -> BlockConfig:
+        blocks = model.blocks
+        if self.block_size is None and self.stride is None:
+            return blocks
+        size = self.block_size or blocks.block_size
+        stride = self.stride or min(blocks.stride, size)
+        if stride > size:
+            raise UsageError(f"--stride {stride} is larger than the block size {size}")
+        return replace(blocks, block_size=size, stride=stride)
+
+    def voxel(self, model: Model) -> float:
+        if self.voxel_size is not None:
+            return float(self.voxel_size)
+        return self.block_config(model).block_size / VOXELS_PER_BLOCK
+
+    def min_instance_points(self, model: Model) -> int:
+        return int(model.config.min_points if self.min_points is None else self.min_points)
+
+
+def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(keep, owner)``: indices of one representative point per voxel (the first in input
+    order) and, for every input point, the position in ``keep`` of its representative.
+    ``xyz`` must be finite; ``voxel_size <= 0`` keeps every point."""
+    n = len(xyz)
+    if voxel_size <= 0 or n == 0:
+        return np.arange(n), np.arange(n)
+    cells = np.floor((xyz - xyz.min(axis=0)) / voxel_size).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
+        raise InputError(f"the scan is too large for {voxel_size} m voxels; check its units (--scale)")
+    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, first, owner = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # representatives in input order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[owner.reshape(-1)]
+
+
+def unit_warning(xyz: np.ndarray) -> str | None:
+    """A warning when the extent of finite ``xyz`` (metres, after --scale) suggests millimetres
+    or centimetres, else None."""
+    finite = xyz[np.isfinite(xyz).all(axis=1)]
+    if len(finite) == 0:
+        return None
+    extent = finite.max(axis=0).astype(np.float64) - finite.min(axis=0)
+    widest = float(extent.max())
+    if widest <= UNIT_EXTENT:
+        return None
+    mm, cm = "millimetres, pass --scale 0.001", "centimetres, pass --scale 0.01"
+    first, second = (mm, cm) if widest > 10 * UNIT_EXTENT else (cm, mm)
+    size = " x ".join(f"{e:,.0f}" for e in extent)
+    return (f"the scan spans {size} units, too large for metres: if it is in {first}; if in {second} "
+            f"(outputs keep the input's coordinates)")
+
+
+def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
+    """Refuse a scan whose tiling would need more than MAX_WINDOWS windows (units mistake)."""
+    extent = xyz.max(axis=0).astype(np.float64) - xyz.min(axis=0)
+    windows = (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
+    if windows > MAX_WINDOWS:
+        raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
+                         f"{blocks.block_size} m blocks; check its units (--scale 0.001 for millimetres)")
+
+
+def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings: dict[str, float],
+                       progress: Progress | None) -> Iterator[BlockPrediction]:
+    """Decoded predictions of every tile sample of ``sub``, in tiling order."""
+    import torch
+
+    from icm3d_cli.data.blocks import tile
+    from icm3d_cli.model.decode import DecodeSettings, decode_block
+    from icm3d_cli.model.neighbours import compute_batch
+    from icm3d_cli.model.network import infer
+
+    blocks = options.block_config(model)
+    overrides = {k: v for k, v in (("score_threshold", options.score_threshold), ("nms_iou", options.nms_iou),
+                                   ("min_points", options.min_points)) if v is not None}
+    settings = DecodeSettings.from_config(model.config, **overrides)
+    t0 = time.perf_counter()
+    tiling = tile(sub, blocks, seed=options.seed)
+    timings["tile"] = time.perf_counter() - t0
+    total = len(tiling)
+    timings["blocks"] = float(total)
+    if progress:
+        progress(0, total)
+    done = 0
+    cpu = model.device.type == "cpu"
+    for span, xyz, features in tiling.batches(options.batch_size):
+        t0 = time.perf_counter()
+        nb = compute_batch(list(xyz), model.config)
+        t1 = time.perf_counter()
+        feats = torch.from_numpy(features)
+        if not cpu:
+            feats, nb = feats.to(model.device), nb.to(model.device)
+        pred = infer(model.network, feats, nb, model.precision)
+        if not cpu:
+            pred = _to_cpu(pred)
+        t2 = time.perf_counter()
+        sem = pred.sem_prob.float().numpy()
+        for i, s in enumerate(range(span.start, span.stop)):
+            instances = decode_block(pred.select(i), settings, model.config.num_cubes)
+            yield BlockPrediction.from_instances(tiling.indices[s], instances, sem[i])
+        t3 = time.perf_counter()
+        timings["neighbourhoods"] += t1 - t0
+        timings["network"] += t2 - t1
+        timings["decode"] += t3 - t2
+        done += span.stop - span.start
+        if progress:
+            progress(done, total)
+
+
+def _to_cpu(pred):
+    from icm3d_cli.model.network import Predictions
+
+    move = lambda t: None if t is None else t.float().cpu()  # noqa: E731
+    return Predictions(cube_score=move(pred.cube_score), sem_prob=move(pred.sem_prob), proj=move(pred.proj), flat=move(pred.flat))
+
+
+def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOptions(),
+                 progress: Progress | None = None) -> tuple[Segmentation, dict[str, float]]:
+    """Instances and classes for every point of ``scan``; returns the segmentation and the
+    seconds spent per stage (and the number of blocks, ``blocks``, and thinned points, ``kept``)."""
+    timings = {"thin": 0.0, "tile": 0.0, "neighbourhoods": 0.0, "network": 0.0, "decode": 0.0, "merge": 0.0,
+               "blocks": 0.0, "kept": 0.0}
+    n = scan.num_points
+    finite = np.flatnonzero(scan.finite_mask())
+    instance = np.zeros(n, np.int32)
+    semantic = np.full(n, -1, np.int32)
+    score = np.zeros(n, np.float32)
+    if len(finite) == 0:
+        return Segmentation(instance, semantic, score, []), timings
+    t0 = time.perf_counter()
+    local = scan.local_xyz()[finite]
+    if options.scale != 1.0:
+        local = (local.astype(np.float64) * options.scale).astype(np.float32)
+    check_area(local, options.block_config(model))
+    keep, owner = voxel_thin(local, options.voxel(model))
+    sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])
+    timings["thin"] = time.perf_counter() - t0
+    timings["kept"] = float(len(keep))
+    blocks = _block_predictions(model, sub, options, timings, progress)
+    t0 = time.perf_counter()
+    merged = merge_blocks(sub.xyz, blocks, model.config.num_classes, voxel_size=options.merge_voxel_size,
+                          overlap_threshold=options.merge_overlap, min_points=options.min_instance_points(model))
+    inner = sum(timings[k] for k in ("tile", "neighbourhoods", "network", "decode"))
+    timings["merge"] = time.perf_counter() - t0 - inner  # merging runs interleaved with the blocks
+    t0 = time.perf_counter()
+    instance[finite] = merged.instance[owner]
+    semantic[finite] = merged.semantic[owner]
+    score[finite] = merged.score[owner]
+    counts = np.bincount(instance, minlength=len(merged.instances) + 1)
+    infos = [InstanceInfo(i.id, i.class_id, i.score, int(counts[i.id])) for i in merged.instances]
+    timings["merge"] += time.perf_counter() - t0
+    return Segmentation(instance, semantic, score, infos), timings

@@ -1,0 +1,128 @@
+"""Training: a few steps on tiny synthetic data, resume equivalence, errors, Ctrl-C, DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from icm3d_cli.cli.app import app
+from icm3d_cli.config import resolve_config
+from icm3d_cli.pipeline.models import open_model
+from icm3d_cli.pipeline.train import learning_rate, train
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = REPO / "configs" / "tiny-test.toml"
+runner = CliRunner()
+
+
+def tiny(*sets: str):
+    return resolve_config(TINY, list(sets))
+
+
+def weights(run: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(run / "checkpoints" / "last" / "model.safetensors"))
+
+
+def lines(run: Path, kind: str) -> list[dict]:
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [r for r in rows if r["kind"] == kind]
+
+
+def test_few_steps_write_a_loadable_model_with_validation(tmp_path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run)])
+    assert result.exit_code == 0, result.stderr
+    assert {p.name for p in run.iterdir()} >= {"config.toml", "metrics.jsonl", "curves.png", "checkpoints"}
+    model = open_model(run / "checkpoints" / "last")
+    assert "chair" in model.class_names and model.config.points_per_block == 1024
+    val = lines(run, "val")
+    assert [v["step"] for v in val] == [3, 6]
+    assert all(v["AP50"] is not None and 0.0 <= v["AP50"] <= 1.0 for v in val)
+    assert [t["step"] for t in lines(run, "train")] == [2, 4, 6]
+    meta = json.loads((run / "checkpoints" / "last" / "config.json").read_text())["metadata"]["training"]
+    assert meta["step"] == 6 and meta["config"]["optim"]["steps"] == 6
+    assert (run / "checkpoints" / "best" / "model.safetensors").is_file()
+
+
+def test_resume_ends_where_an_uninterrupted_run_would(tmp_path):
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    cfg = tiny("validation.every=0", "optim.steps=5")
+    train(cfg, whole, log=lambda _: None)
+    train(tiny("validation.every=0", "optim.steps=2"), parts, log=lambda _: None)
+    train(cfg, parts, resume=True, log=lambda _: None)
+    a, b = weights(whole), weights(parts)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["step"] for r in lines(parts, "train")] == [r["step"] for r in lines(whole, "train")]
+
+
+def test_existing_run_needs_resume(tmp_path):
+    run = tmp_path / "run"
+    train(tiny("validation.every=0", "optim.steps=1"), run, log=lambda _: None)
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(run), "--steps", "1"])
+    assert result.exit_code == 2 and "--resume" in result.stderr
+
+
+@pytest.mark.parametrize("setting,message", [
+    ("optim.lrr=1", "unknown key optim.lrr"),
+    ("nosuch.key=1", "unknown key nosuch"),
+    ("optim.steps=ten", "optim.steps must be an integer"),
+    ("model.backbone=resnet", "backbone"),
+])
+def test_config_errors_name_the_key(tmp_path, setting, message):
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--set", setting])
+    assert result.exit_code == 2 and message in result.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_bad_data_spec_exit_2(tmp_path):
+    result = runner.invoke(app, ["train", "--data", "forest:x", "-o", str(tmp_path / "r")])
+    assert result.exit_code == 2 and "forest" in result.stderr
+
+
+def test_learning_rate_steps_down():
+    cfg = tiny("optim.lr=0.001", "optim.lr_decay=0.5", "optim.lr_decay_steps=10")
+    assert [learning_rate(cfg, s) for s in (0, 9, 10, 25)] == [0.001, 0.001, 0.0005, 0.00025]
+
+
+def test_ctrl_c_saves_last_and_exits_130(tmp_path, monkeypatch):
+    import icm3d_cli.model.losses as losses
+
+    real = losses.compute_losses
+    calls = {"n": 0}
+
+    def interrupting(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(losses, "compute_losses", interrupting)
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run), "--set", "validation.every=0"])
+    assert result.exit_code == 130
+    trainer = json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())
+    assert trainer["step"] == 2
+
+
+@pytest.mark.slow
+def test_two_rank_ddp_keeps_identical_weights(tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+         "-m", "icm3d_cli", "--quiet", "train", "-c", str(TINY), "-o", str(run),
+         "--set", "validation.every=0", "--steps", "3"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    ddp = lines(run, "ddp")
+    assert ddp == [{"kind": "ddp", "step": 3, "ranks": 2, "weights_identical": True}]
