@@ -11,17 +11,14 @@ that names it.
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from icm3d_cli.data.blocks import AugmentConfig, BlockConfig
 from icm3d_cli.errors import UsageError
-from icm3d_cli.model.config import ConfigError, ModelConfig
+from icm3d_cli.model.config import ModelConfig, from_plain, to_plain
 from icm3d_cli.model.losses import LossWeights
 
 
@@ -86,11 +83,15 @@ class TrainConfig:
     run: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(self)
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
-        return _build(cls, data, "")
+        """Strict: an unknown key or a value of the wrong type is a usage error naming the key."""
+        try:
+            return from_plain(cls, data)
+        except ValueError as e:  # ConfigError, and the sections' own checks
+            raise UsageError(f"config: {e}") from None
 
     def with_data_classes(self, class_names: tuple[str, ...]) -> "TrainConfig":
         """The config with the model's classes and block settings made to match the data."""
@@ -103,79 +104,11 @@ class TrainConfig:
         return dataclasses.replace(self, model=model)
 
 
-# --- dict <-> dataclasses ---------------------------------------------------------------------
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value
-
-
-def _build(cls: type, data: Any, prefix: str) -> Any:
-    if not isinstance(data, dict):
-        raise UsageError(f"config: {prefix.rstrip('.') or 'top level'} must be a table")
-    if cls is ModelConfig:
-        try:
-            defaults = ModelConfig().to_dict()
-            return ModelConfig.from_dict(_merge(defaults, data))
-        except ConfigError as e:
-            raise UsageError(f"config: model.{e}") from None
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        raise UsageError(f"config: unknown key {prefix}{unknown[0]} (known in {prefix.rstrip('.') or 'top level'}: {', '.join(names)})")
-    hints = typing.get_type_hints(cls)
-    values = {}
-    for name, value in data.items():
-        hint = hints[name]
-        key = f"{prefix}{name}"
-        if dataclasses.is_dataclass(hint):
-            values[name] = _build(hint, value, key + ".")
-        else:
-            values[name] = _convert(hint, value, key)
-    try:
-        return cls(**values)
-    except (TypeError, ValueError) as e:
-        raise UsageError(f"config: {prefix.rstrip('.') or 'top level'}: {e}") from None
-
-
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in over.items():
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
-
-
-def _convert(hint: Any, value: Any, key: str) -> Any:
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise UsageError(f"config: {key} must be a list, got {value!r}")
-        args = typing.get_args(hint)
-        inner = args[0] if args else Any
-        return tuple(_convert(inner, v, key) for v in value)
-    if origin in (typing.Union, types.UnionType):
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise UsageError(f"config: {key} must be true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise UsageError(f"config: {key} must be an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise UsageError(f"config: {key} must be a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise UsageError(f"config: {key} must be a string, got {value!r}")
-        return value
-    return value
 
 
 # --- TOML ---------------------------------------------------------------------------------------

@@ -72,9 +72,10 @@ def test_existing_run_needs_resume(tmp_path):
 
 
 @pytest.mark.parametrize("setting,message", [
-    ("optim.lrr=1", "unknown key optim.lrr"),
-    ("nosuch.key=1", "unknown key nosuch"),
-    ("optim.steps=ten", "optim.steps must be an integer"),
+    ("optim.lrr=1", "optim.lrr: unknown key"),
+    ("nosuch.key=1", "nosuch: unknown key"),
+    ("optim.steps=ten", "optim.steps: expected an integer"),
+    ("blocks.stride=3.0", "stride"),
     ("model.backbone=resnet", "backbone"),
 ])
 def test_config_errors_name_the_key(tmp_path, setting, message):

@@ -173,25 +173,28 @@ class ModelConfig:
         return self.pointnet2.out_channels if self.backbone == "pointnet2" else self.pointnet.out_channels
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_plain(self)
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        return _from_plain(cls, data, "")
+        return from_plain(cls, data, "")
 
     def replace(self, **changes: Any) -> ModelConfig:
         return dataclasses.replace(self, **changes)
 
 
-def _to_plain(value: Any) -> Any:
+def to_plain(value: Any) -> Any:
+    """A (nested) frozen dataclass as plain JSON/TOML types: dicts, lists, scalars."""
     if dataclasses.is_dataclass(value):
-        return {f.name: _to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {f.name: to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, (tuple, list)):
-        return [_to_plain(v) for v in value]
+        return [to_plain(v) for v in value]
     return value
 
 
-def _from_plain(cls: type, data: Any, prefix: str) -> Any:
+def from_plain(cls: type, data: Any, prefix: str = "") -> Any:
+    """Strict inverse of :func:`to_plain` for any frozen dataclass: unknown keys and values of the
+    wrong type raise :class:`ConfigError` naming the dotted key; missing keys keep their defaults."""
     where = prefix.rstrip(".") or "config"
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table/object, got {type(data).__name__}")
@@ -210,7 +213,7 @@ def _from_plain(cls: type, data: Any, prefix: str) -> Any:
 def _convert(hint: Any, value: Any, key: str) -> Any:
     origin = typing.get_origin(hint)
     if dataclasses.is_dataclass(hint):
-        return _from_plain(hint, value, key + ".")
+        return from_plain(hint, value, key + ".")
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
