@@ -92,13 +92,17 @@ def test_centre_sampling_always_holds_the_centroid_cube_and_grows_with_factor():
     assert big.score.sum() > small.score.sum() >= len(small.instance_ids)
 
 
+@pytest.mark.parametrize("candidates", ["score", "votes"])
 @pytest.mark.parametrize("paradigm", ["project", "flatten"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_oracle_targets_decode_to_ground_truth(paradigm, seed):
-    config = ModelConfig(paradigm=paradigm)
+def test_oracle_targets_decode_to_ground_truth(paradigm, seed, candidates):
+    config = ModelConfig(paradigm=paradigm, candidates=candidates)
     xyz, _, instance, semantic = make_block(n=4096, num_instances=5, seed=seed)
     t = build_targets(xyz, instance, semantic, config, with_flatten=paradigm == "flatten")
-    found = decode_block(_oracle(t, semantic, config.num_classes, paradigm), DecodeSettings.from_config(config))
+    pred = _oracle(t, semantic, config.num_classes, paradigm)
+    if candidates == "votes":  # the cube score head is not read at all
+        pred.cube_score = torch.zeros_like(pred.cube_score)
+    found = decode_block(pred, DecodeSettings.from_config(config))
     assert len(found) == len(t.instance_ids)
     for k in t.instance_ids:
         gt = np.flatnonzero(instance == k)

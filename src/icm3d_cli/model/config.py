@@ -129,6 +129,9 @@ class ModelConfig:
     nms_iou: float = 0.3
     nms: str = "greedy"
     max_candidates: int = 500
+    # "score": candidates from the cube score head (the paper); "votes": cubes the category
+    # outputs point to (see model.decode), for a model whose score head is not yet reliable
+    candidates: str = "score"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -138,6 +141,8 @@ class ModelConfig:
             raise ConfigError(f"backbone: unknown backbone {self.backbone!r} (known: {', '.join(BACKBONE_NAMES)})")
         if self.paradigm not in PARADIGMS:
             raise ConfigError(f"paradigm: must be one of {', '.join(PARADIGMS)}, got {self.paradigm!r}")
+        if self.candidates not in ("score", "votes"):
+            raise ConfigError(f"candidates: must be score or votes, got {self.candidates!r}")
         if self.nms not in NMS_KINDS:
             raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",

@@ -1,7 +1,10 @@
 """Decoding one block's predictions into instances (pure functions, torch on CPU).
 
 1. Candidates: cubes with score > ``score_threshold``, at most ``max_candidates`` (the highest), so
-   an untrained or confused model cannot blow up the cost.
+   an untrained or confused model cannot blow up the cost. With ``candidates="votes"`` (not in
+   the paper) the cube score head is bypassed: every point votes for the cube its category
+   outputs point to (the argmax along each axis), and cubes with at least ``min_points`` votes are
+   the candidates, most votes first; the instance score is then the mask's maskness alone.
 2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
 3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
 4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
@@ -33,12 +36,13 @@ class DecodeSettings:
     nms: str = "greedy"
     max_candidates: int = 500
     matrix_keep: float = 0.1
+    candidates: str = "score"
 
     @classmethod
     def from_config(cls, config: ModelConfig, **overrides) -> DecodeSettings:
         values = dict(score_threshold=config.score_threshold, mask_threshold=config.mask_threshold,
                       min_points=config.min_points, nms_iou=config.nms_iou, nms=config.nms,
-                      max_candidates=config.max_candidates)
+                      max_candidates=config.max_candidates, candidates=config.candidates)
         values.update(overrides)
         return cls(**values)
 
@@ -60,6 +64,22 @@ def candidate_cubes(cube_score: torch.Tensor, threshold: float, cap: int) -> tor
     if idx.numel() > cap:
         idx = idx[torch.topk(cube_score[idx], cap).indices]
     return idx[torch.argsort(cube_score[idx], descending=True, stable=True)]
+
+
+def vote_cubes(pred: Predictions, num_cubes: int, min_votes: int, cap: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(cubes, votes)``: flat cubes that at least ``min_votes`` points point to (each point's
+    argmax cube from its category outputs), most votes first, at most ``cap``."""
+    if pred.proj is not None:
+        a, b, c = pred.proj.float().argmax(dim=-1).unbind(-1)  # (N,) each
+        flat = (a * num_cubes + b) * num_cubes + c
+    elif pred.flat is not None:
+        flat = pred.flat.float().argmax(dim=-1)
+    else:
+        raise ValueError("predictions carry neither project nor flatten masks")
+    votes = torch.bincount(flat, minlength=num_cubes ** 3)
+    idx = torch.nonzero(votes >= min_votes).squeeze(1)
+    idx = idx[torch.argsort(votes[idx], descending=True, stable=True)][:cap]
+    return idx, votes[idx]
 
 
 def soft_masks(pred: Predictions, cubes: torch.Tensor, num_cubes: int) -> torch.Tensor:
@@ -117,8 +137,12 @@ def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | N
 def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) -> list[BlockInstance]:
     if num_cubes is None:
         num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
-    score = pred.cube_score.float()
-    cubes = candidate_cubes(score, settings.score_threshold, settings.max_candidates)
+    if settings.candidates == "votes":
+        cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates)
+        score = torch.ones_like(pred.cube_score, dtype=torch.float32)
+    else:
+        score = pred.cube_score.float()
+        cubes = candidate_cubes(score, settings.score_threshold, settings.max_candidates)
     if cubes.numel() == 0:
         return []
     soft = soft_masks(pred, cubes, num_cubes)  # (M, N)
