@@ -39,10 +39,7 @@ def test_help_names_options_and_exit_codes(command):
 @pytest.mark.parametrize(
     "args",
     [
-        ["segment", "x.ply"],
-        ["train", "--data", "synthetic:indoor", "-o", "run"],
         ["evaluate", "--model", "m", "--data", "synthetic:indoor"],
-        ["export", "x.ply", "--to", "las"],
     ],
 )
 def test_unbuilt_commands_say_so_and_exit_2(args, tmp_path, monkeypatch):

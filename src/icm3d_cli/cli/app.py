@@ -6,6 +6,7 @@ Only typer and rich are imported here; each command imports torch/open3d inside 
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
 
 import typer
@@ -54,4 +55,7 @@ def main_options(
 
 
 def main() -> None:
+    # Before torch loads: OpenMP threads that spin while waiting make torch many times slower as
+    # soon as another process uses the cores (measured: 1M points in 152 s instead of 30 s).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     app()

@@ -3,24 +3,121 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from icm3d_cli.cli.console import not_built, report_errors
+from icm3d_cli.cli.console import info, report_errors, settings, stderr, warn
+
+if TYPE_CHECKING:
+    from icm3d_cli.pipeline.segment_batch import FileResult, Job
+
+
+class RichReporter:
+    """Files and blocks as a Rich progress display on stderr (a terminal only), and one line per
+    finished file."""
+
+    def __init__(self) -> None:
+        self.progress = None
+        self.files = self.blocks_task = None
+        self.total = 0
+
+    def start(self, jobs) -> None:
+        self.total = len(jobs)
+        if settings.quiet or not stderr.is_terminal:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), console=stderr, transient=True)
+        self.files = self.progress.add_task("files", total=len(jobs))
+        self.blocks_task = self.progress.add_task("blocks", total=None)
+        self.progress.start()
+
+    def file_started(self, job: Job) -> None:
+        if self.progress:
+            self.progress.update(self.blocks_task, description=f"blocks of {job.input.name}", completed=0, total=None)
+
+    def blocks(self, job: Job, done: int, total: int) -> None:
+        if self.progress:
+            self.progress.update(self.blocks_task, description=f"blocks of {job.input.name}", completed=done, total=total)
+
+    def file_done(self, job: Job, result: FileResult) -> None:
+        if self.progress:
+            self.progress.advance(self.files)
+        if result.status == "failed":
+            stderr.print(f"error: {result.error}", style="red", markup=False)
+            if settings.verbose and result.traceback:
+                stderr.print(result.traceback, markup=False)
+        elif result.status == "skipped":
+            info(f"skipped {job.input} ({job.ply.name} exists; --overwrite redoes it)")
+        else:
+            info(f"wrote {job.ply} ({result.points:,} points, {result.instances} instances, {result.seconds:.1f} s)")
+
+    def warning(self, message: str) -> None:
+        warn(message)
+
+    def close(self) -> None:
+        if self.progress:
+            self.progress.stop()
 
 
 def segment(
-    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files, folders or globs.", show_default=False)],
+    inputs: Annotated[list[str], typer.Argument(help="Point-cloud files, folders or globs.", show_default=False)],
     model: Annotated[str, typer.Option("-m", "--model", help="Model folder or shipped model name.")] = "indoor-synthetic",
     out_dir: Annotated[Path | None, typer.Option("-o", "--out-dir", help="Output folder (default: beside each input).")] = None,
     recursive: Annotated[bool, typer.Option("--recursive", help="Look into subfolders of folder inputs.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo files whose outputs exist.")] = False,
+    block_size: Annotated[float | None, typer.Option("--block-size", help="Block edge in metres (default: the model's, usually 1.0).")] = None,
+    stride: Annotated[float | None, typer.Option("--stride", help="Block stride in metres (default: the model's, usually 0.5).")] = None,
+    score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3).")] = None,
+    nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's, usually 0.3).")] = None,
+    min_points: Annotated[int | None, typer.Option("--min-points", help="Drop instances of fewer network points (voxels) (default: the model's).")] = None,
+    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: block size / 50 = 2 cm).")] = None,
+    color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
+    preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
+    workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
+    device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
+    precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
+    scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,
+    fields: Annotated[str | None, typer.Option("--fields", help="Label fields of the input: instance=NAME,semantic=NAME.")] = None,
 ) -> None:
     """Segment scans into object instances.
 
-    For each input X writes X.icm3d.ply (every input point, in input order, with instance, semantic
-    and score added) and X.icm3d.json (the objects found).
+    For each input X writes X.icm3d.ply (every input point, in input order, with its properties
+    and instance, semantic and score added) and X.icm3d.json (the objects found); --preview adds
+    X.icm3d.png. A run over a folder, a glob or several files also writes summary.json (into -o,
+    else the folder). Files whose outputs exist are skipped unless --overwrite, so rerunning an
+    interrupted batch resumes it; a file that fails is reported and the others are still written.
     """
     with report_errors():
-        not_built("segment", "needs the ICM-3D core and a trained model")
+        from icm3d_cli.cli.console import DEVICE_PATTERN
+        from icm3d_cli.errors import UsageError
+
+        if device is not None and not DEVICE_PATTERN.match(device):
+            raise UsageError(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
+        from icm3d_cli.pipeline.models import resolve_model
+
+        folder = resolve_model(model)  # a missing model is reported before any input is read
+        from icm3d_cli import api
+        from icm3d_cli.cli.console import configure_torch
+        from icm3d_cli.pipeline.segment import SegmentOptions
+        from icm3d_cli.pipeline.segment_batch import BatchOptions, plan_jobs
+
+        options = SegmentOptions(block_size=block_size, stride=stride, score_threshold=score_threshold, nms_iou=nms_iou,
+                                 min_points=min_points, voxel_size=voxel_size, scale=scale)
+        batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
+                             color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads)
+        plan_jobs(inputs, out_dir, recursive, preview)  # input errors before the model loads
+        configure_torch()
+        loaded = api.load_model(folder, device or settings.device, precision)
+        result = api.segment_files(inputs, loaded, options, batch, RichReporter())
+        failed = result.failed
+        done = len(result.results) - len(failed)
+        if result.summary is not None:
+            info(f"wrote {result.summary}")
+        if failed:
+            if done:
+                stderr.print(f"error: {len(failed)} of {len(result.results)} files failed: "
+                             + ", ".join(str(r.input) for r in failed), style="red", markup=False)
+            raise typer.Exit(result.exit_code())

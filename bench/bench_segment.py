@@ -1,0 +1,121 @@
+"""Benchmark of ``icm3d segment`` end to end: seconds and peak memory per scan.
+
+    .venv/bin/python bench/bench_segment.py [--sizes 0.25,1,4,10] [--areas 16,36,64,100]
+        [--density 20000] [--model PATH] [--threads N]
+
+Two series of synthetic indoor scans (``data.synthetic.generate_scan("indoor", ...)``):
+
+- *dense*: one room of 48 m² (the generator's rooms are square: 6.93 m x 6.93 m, the area of
+  8 m x 6 m) scanned with ``--sizes`` million points, so only the density grows;
+- *area*: rooms of ``--areas`` square metres at ``--density`` points per square metre of floor.
+
+Each scan is written to a PLY first (not timed); then ``icm3d --quiet segment SCAN -m MODEL``
+runs in a fresh process (``--threads`` passed on: on a busy machine ``--threads 1`` is much
+faster, as torch's threads otherwise wait on each other). ``wall`` is that process's whole life (Python and torch start-up
+included), ``file`` is the time from reading the scan to its outputs written (the JSON's
+``timings.total``), ``peak`` the process's maximum resident memory. The model is ``--model``, else
+``models/indoor-synthetic``, else an untrained network of the default architecture (PointNet++,
+4096 points per block; it finds no instances, so decoding and merging cost less than with a
+trained model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ROOM_48 = (6.93, 6.93)
+
+
+def default_model(folder: Path) -> Path:
+    shipped = REPO / "models" / "indoor-synthetic"
+    if shipped.is_dir():
+        return shipped
+    import torch
+
+    from icm3d_cli.data.classes import INDOOR_CLASSES
+    from icm3d_cli.model.checkpoint import save_model
+    from icm3d_cli.model.config import ModelConfig
+    from icm3d_cli.model.network import build_network
+
+    config = ModelConfig(num_classes=len(INDOOR_CLASSES), class_names=INDOOR_CLASSES)
+    torch.manual_seed(0)
+    return save_model(folder / "untrained-default", build_network(config), config, {"note": "benchmark"})
+
+
+# The CLI in a fresh interpreter that writes its own peak memory (VmHWM: the high-water mark of
+# this process's address space, which starts afresh at exec; getrusage's maxrss would include
+# the benchmark process's own memory at fork time).
+PEAK_WRAPPER = """
+import atexit, os, sys
+def peak():
+    with open('/proc/self/status') as f:
+        kb = next(line.split()[1] for line in f if line.startswith('VmHWM'))
+    with open(os.environ['ICM3D_BENCH_PEAK'], 'w') as f:
+        f.write(kb)
+atexit.register(peak)
+sys.argv = ['icm3d'] + sys.argv[1:]
+from icm3d_cli.cli.app import main
+main()
+"""
+
+
+def run_case(scan_path: Path, model: Path, out: Path, threads: int | None, extra: list[str]) -> dict:
+    peak_file = out.parent / "peak.txt"
+    cmd = [sys.executable, "-c", PEAK_WRAPPER, "--quiet", *(["--threads", str(threads)] if threads else []),
+           "segment", str(scan_path), "-m", str(model), "-o", str(out), "--overwrite", *extra]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, stderr=subprocess.PIPE, env=os.environ | {"ICM3D_BENCH_PEAK": str(peak_file)})
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"segment failed: {proc.stderr.decode()}")
+    doc = json.loads((out / (scan_path.stem + ".icm3d.json")).read_text())
+    return {"wall": wall, "peak_gb": int(peak_file.read_text()) / 2**20, "doc": doc}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--sizes", default="0.25,1,4,10", help="million points of the 48 m² room")
+    parser.add_argument("--areas", default="16,36,64,100", help="room areas in m² (square rooms)")
+    parser.add_argument("--density", type=float, default=20000.0, help="points per m² of floor for --areas")
+    parser.add_argument("--model", type=Path, default=None)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--segment-args", default="", help="more options for icm3d segment, e.g. '--voxel-size 0.03'")
+    args = parser.parse_args()
+
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.io import write_scan
+
+    cases = [("dense", ROOM_48, int(float(s) * 1e6)) for s in args.sizes.split(",") if s]
+    cases += [("area", (float(a) ** 0.5,) * 2, int(float(a) * args.density)) for a in args.areas.split(",") if a]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        model = args.model or default_model(tmp_path)
+        print(f"model: {model}; threads: {args.threads or 'default'}; segment options: {args.segment_args or '-'}; "
+              f"load: {os.getloadavg()[0]:.2f}")
+        print("| series | room (m) | points | network points | blocks | file (s) | wall (s) | network (s) | neighbourhoods (s) | peak (GB) |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for series, size, n in cases:
+            scan = generate_scan("indoor", 0, 0, num_points=n, room_size=(size[0], size[1]))
+            path = tmp_path / f"{series}-{n}.ply"
+            write_scan(path, scan, overwrite=True)
+            del scan
+            result = run_case(path, model, tmp_path / "out", args.threads, args.segment_args.split())
+            doc = result["doc"]
+            t = doc["timings"]
+            print(f"| {series} | {size[0]:.2f} x {size[1]:.2f} | {doc['num_points']:,} | {doc['num_network_points']:,} | "
+                  f"{doc['num_blocks']} | {t['total']:.1f} | {result['wall']:.1f} | {t['network']:.1f} | "
+                  f"{t['neighbourhoods']:.1f} | {result['peak_gb']:.2f} |", flush=True)
+            path.unlink()
+        print(f"load after: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

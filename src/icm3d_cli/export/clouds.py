@@ -1,0 +1,397 @@
+"""Labelled clouds (what ``segment`` writes, or any file with instance/semantic labels) to the
+formats other tools read.
+
+Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the output folder):
+
+- ``instances``: ``X.instances/<k>.ply`` (each instance's points, every field kept) and
+  ``X.instances/index.json`` (id, file, class, score, point count per instance).
+- ``scannet``: the ScanNet benchmark submission layout, ``X.txt`` with one line
+  ``pred_mask/X_<k>.txt <label-id> <score>`` per instance and ``pred_mask/X_<k>.txt`` with one
+  ``0``/``1`` line per point. Label ids are NYU40 ids: by class name through ScanNet-20 (and the
+  synthetic indoor classes through their ScanNet-20 mapping), or ``--label-map``; instances of
+  classes without an id (e.g. ceiling) are left out.
+- ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
+  per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
+  ``--label-map``); points of no instance appear only in ``X.txt``.
+- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb), coordinates at 0.1 mm. Classification from
+  the semantic class: ``--label-map`` (name or index -> code), else the documented default
+  64 + class index (the user-definable range), 1 (unclassified) for -1. Extra-bytes dimensions
+  ``instance`` (int32), ``semantic`` (int32) and ``score`` (float32) hold the labels.
+- ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them.
+- ``csv``: a header line and one comma-separated row per point, every field.
+- ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
+  the input colours kept as ``input_red/green/blue``.
+
+Class names come from ``--classes`` (one per line), else the ``X.icm3d.json`` summary beside the
+input, else the file itself (NPZ), else ``class_<k>``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.io.atomic import atomic_path, check_writable, write_bytes_atomic
+from icm3d_cli.scan import Scan, Segmentation
+
+FORMATS = ("instances", "scannet", "s3dis", "las", "pcd", "npz", "csv", "colored-ply")
+LAS_UNCLASSIFIED = 1
+LAS_USER_BASE = 64
+
+
+@dataclass
+class Labelled:
+    """A labelled cloud ready to export: the scan (labels as ``scan.instance``/``semantic``),
+    per-point ``score`` (zeros when the file has none), class names, and the base name ``X``."""
+
+    scan: Scan
+    instance: np.ndarray
+    semantic: np.ndarray
+    score: np.ndarray
+    class_names: list[str]
+    name: str
+
+    def instance_ids(self) -> np.ndarray:
+        return np.unique(self.instance[self.instance > 0])
+
+    def class_name(self, k: int) -> str:
+        return self.class_names[k] if 0 <= k < len(self.class_names) else f"class_{k}"
+
+    def instance_class(self, mask: np.ndarray) -> int:
+        """The most frequent class >= 0 of the points in ``mask`` (ties: the lower), -1 if none."""
+        values = self.semantic[mask]
+        values = values[values >= 0]
+        return int(np.bincount(values).argmax()) if len(values) else -1
+
+
+def base_name(path: Path) -> str:
+    name = path.name
+    return name.split(".icm3d.")[0] if ".icm3d." in name else path.stem
+
+
+def read_class_list(path: Path) -> list[str]:
+    try:
+        return [line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    except OSError as e:
+        raise InputError(f"cannot read the class list ({e.strerror or e})", path) from None
+
+
+def load_labelled(path: Path, classes: list[str] | None = None, fields: str | None = None) -> Labelled:
+    """Read a labelled cloud; a file without instance labels is an input error."""
+    from icm3d_cli.io import read_scan
+
+    scan = read_scan(path, fields=fields)
+    if scan.instance is None:
+        raise InputError("has no instance labels (an 'instance' field; name another with --fields instance=NAME)", path)
+    semantic = scan.semantic if scan.semantic is not None else np.full(scan.num_points, -1, np.int32)
+    score = scan.extra.get("score")
+    score = np.zeros(scan.num_points, np.float32) if score is None or score.ndim != 1 else score.astype(np.float32)
+    names = classes
+    if names is None:
+        summary = path.with_name(base_name(path) + ".icm3d.json")
+        if summary.is_file():
+            try:
+                names = list(json.loads(summary.read_text(encoding="utf-8")).get("classes") or []) or None
+            except (OSError, ValueError, AttributeError):
+                names = None
+    if names is None and scan.class_names:
+        names = list(scan.class_names)
+    if names is None:
+        top = int(semantic.max(initial=-1))
+        names = [f"class_{k}" for k in range(top + 1)]
+    return Labelled(scan, scan.instance, semantic, score, names, base_name(path))
+
+
+# --- label maps ------------------------------------------------------------------------------
+
+
+def parse_label_map(path: Path) -> dict[str, str]:
+    """``--label-map FILE``: a JSON object, or lines ``NAME ID`` / ``NAME=ID`` (``#`` comments);
+    keys are class names or class indices."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise InputError(f"cannot read the label map ({e.strerror or e})", path) from None
+    if text.lstrip().startswith("{"):
+        try:
+            doc = json.loads(text)
+        except ValueError as e:
+            raise InputError(f"label map is not valid JSON ({e})", path) from None
+        return {str(k): str(v) for k, v in doc.items()}
+    out: dict[str, str] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        key, sep, value = line.partition("=") if "=" in line else line.rpartition(" ")
+        if not sep or not key.strip() or not value.strip():
+            raise InputError(f"label map line {number}: expected 'NAME ID' or 'NAME=ID', got {line!r}", path)
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _lookup(label_map: Mapping[str, str], k: int, name: str) -> str | None:
+    for key in (name, name.lower(), str(k)):
+        if key in label_map:
+            return label_map[key]
+    return None
+
+
+def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None) -> dict[int, int]:
+    """Class index -> ScanNet (NYU40) label id, for the classes that have one."""
+    from icm3d_cli.data.classes import INDOOR_TO_SCANNET20, SCANNET20_CLASSES, SCANNET20_NYU40_IDS
+
+    nyu = dict(zip(SCANNET20_CLASSES, SCANNET20_NYU40_IDS))
+    out: dict[int, int] = {}
+    for k, name in enumerate(class_names):
+        if label_map is not None:
+            value = _lookup(label_map, k, name)
+            if value is not None:
+                out[k] = _int(value, f"label map value for {name!r}")
+            continue
+        target = INDOOR_TO_SCANNET20.get(name, name) if name not in nyu else name
+        if target in nyu:
+            out[k] = nyu[target]
+    if not out:
+        raise UsageError("no class has a ScanNet label id; pass --label-map FILE (class name -> NYU40 id)")
+    return out
+
+
+def s3dis_names(class_names: Sequence[str], label_map: Mapping[str, str] | None) -> dict[int, str]:
+    from icm3d_cli.data.classes import INDOOR_TO_S3DIS, S3DIS_CLASSES
+
+    out: dict[int, str] = {}
+    for k, name in enumerate(class_names):
+        value = _lookup(label_map, k, name) if label_map is not None else None
+        if value is None:
+            value = name if name in S3DIS_CLASSES else (INDOOR_TO_S3DIS.get(name) or name)
+        out[k] = re.sub(r"[^A-Za-z0-9_-]+", "_", value)
+    return out
+
+
+def las_codes(class_names: Sequence[str], label_map: Mapping[str, str] | None) -> np.ndarray:
+    """``(C + 1,)`` uint8 classification codes; the last entry is for semantic -1."""
+    codes = np.full(len(class_names) + 1, LAS_UNCLASSIFIED, np.int64)
+    for k, name in enumerate(class_names):
+        value = _lookup(label_map, k, name) if label_map is not None else None
+        codes[k] = _int(value, f"label map value for {name!r}") if value is not None else LAS_USER_BASE + k
+    if codes.min() < 0 or codes.max() > 255:
+        raise UsageError("LAS classification codes must lie in 0..255 (more than 191 classes need --label-map)")
+    return codes.astype(np.uint8)
+
+
+def _int(value: str, what: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise UsageError(f"{what} must be an integer, got {value!r}") from None
+
+
+# --- writers ---------------------------------------------------------------------------------
+
+
+def _segmentation(cloud: Labelled) -> Segmentation:
+    return Segmentation(cloud.instance.astype(np.int32), cloud.semantic.astype(np.int32), cloud.score)
+
+
+def _plain(cloud: Labelled) -> Scan:
+    """The scan without its labels and score (the writers add them back from the segmentation,
+    under the names instance/semantic/score)."""
+    from dataclasses import replace
+
+    sources = {k: v for k, v in cloud.scan.field_sources.items() if k == "rgb"}
+    return replace(cloud.scan, instance=None, semantic=None, field_sources=sources,
+                   extra={k: v for k, v in cloud.scan.extra.items() if k != "score"})
+
+
+def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
+    from icm3d_cli.io import write_scan
+
+    folder = out / f"{cloud.name}.instances"
+    index_path = folder / "index.json"
+    check_writable(index_path, overwrite)
+    rows = []
+    scan = _plain(cloud)
+    seg = _segmentation(cloud)
+    for k in cloud.instance_ids().tolist():
+        mask = cloud.instance == k
+        part = scan.subset(mask)
+        part_seg = Segmentation(seg.instance[mask], seg.semantic[mask], seg.score[mask])
+        file = folder / f"{k}.ply"
+        write_scan(file, part, part_seg, overwrite=True)
+        cls = cloud.instance_class(mask)
+        rows.append({"id": k, "file": file.name, "class_id": cls, "class_name": cloud.class_name(cls) if cls >= 0 else None,
+                     "score": round(float(cloud.score[mask].mean()), 6), "num_points": int(mask.sum())})
+    doc = {"input": str(cloud.scan.source), "num_points": cloud.scan.num_points, "classes": cloud.class_names, "instances": rows}
+    write_bytes_atomic(index_path, (json.dumps(doc, indent=2) + "\n").encode(), overwrite=True)
+    return index_path
+
+
+def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
+    ids = scannet_ids(cloud.class_names, label_map)
+    main = out / f"{cloud.name}.txt"
+    check_writable(main, overwrite)
+    lines = []
+    k = 0
+    for inst in cloud.instance_ids().tolist():
+        mask = cloud.instance == inst
+        cls = cloud.instance_class(mask)
+        if cls not in ids:
+            continue
+        mask_name = f"pred_mask/{cloud.name}_{k}.txt"
+        write_bytes_atomic(out / mask_name, ("\n".join(mask.astype(np.uint8).astype(str).tolist()) + "\n").encode(), overwrite=True)
+        lines.append(f"{mask_name} {ids[cls]} {float(cloud.score[mask].mean()):.6f}")
+        k += 1
+    write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
+    return main
+
+
+def _xyz_rgb_text(scan: Scan, mask: np.ndarray) -> bytes:
+    xyz = scan.xyz[mask].astype(np.float64)
+    rgb = scan.rgb[mask] if scan.rgb is not None else np.zeros((len(xyz), 3), np.uint8)
+    lines = [f"{x:.6f} {y:.6f} {z:.6f} {r} {g} {b}" for (x, y, z), (r, g, b) in zip(xyz.tolist(), rgb.tolist())]
+    return ("\n".join(lines) + "\n").encode() if lines else b""
+
+
+def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
+    names = s3dis_names(cloud.class_names, label_map)
+    room = out / cloud.name
+    main = room / f"{cloud.name}.txt"
+    check_writable(main, overwrite)
+    counter: dict[str, int] = {}
+    finite = cloud.scan.finite_mask()
+    for inst in cloud.instance_ids().tolist():
+        mask = (cloud.instance == inst) & finite
+        cls = cloud.instance_class(mask)
+        name = names.get(cls, "clutter") if cls >= 0 else "clutter"
+        counter[name] = counter.get(name, 0) + 1
+        write_bytes_atomic(room / "Annotations" / f"{name}_{counter[name]}.txt", _xyz_rgb_text(cloud.scan, mask), overwrite=True)
+    write_bytes_atomic(main, _xyz_rgb_text(cloud.scan, finite), overwrite=True)
+    return main
+
+
+def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
+    try:
+        import laspy
+    except ImportError:
+        raise UsageError("LAS export needs laspy: install the extra with  pip install 'icm3d[las]'") from None
+    path = out / f"{cloud.name}.las"
+    check_writable(path, overwrite)
+    scan = cloud.scan
+    finite = scan.finite_mask()
+    if not finite.all():
+        raise InputError(f"{int((~finite).sum())} points have non-finite coordinates, which LAS cannot store", scan.source)
+    codes = las_codes(cloud.class_names, label_map)
+    header = laspy.LasHeader(point_format=7, version="1.4")
+    xyz = scan.xyz.astype(np.float64)
+    header.offsets = np.floor(xyz.min(axis=0))
+    header.scales = np.array([1e-4, 1e-4, 1e-4])
+    header.add_extra_dims([laspy.ExtraBytesParams(name="instance", type=np.int32, description="icm3d instance id"),
+                           laspy.ExtraBytesParams(name="semantic", type=np.int32, description="icm3d class index"),
+                           laspy.ExtraBytesParams(name="score", type=np.float32, description="icm3d instance score")])
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    if scan.rgb is not None:
+        rgb16 = scan.rgb.astype(np.uint16) * 257
+        las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
+    semantic = cloud.semantic.astype(np.int64)
+    las.classification = codes[np.where((semantic >= 0) & (semantic < len(cloud.class_names)), semantic, len(cloud.class_names))]
+    las.instance = cloud.instance.astype(np.int32)
+    las.semantic = cloud.semantic.astype(np.int32)
+    las.score = cloud.score.astype(np.float32)
+    with atomic_path(path, overwrite) as tmp:
+        las.write(str(tmp))
+    return path
+
+
+def write_csv(cloud: Labelled, out: Path, overwrite: bool) -> Path:
+    from icm3d_cli.io.fields import output_columns, scalar_columns
+
+    path = out / f"{cloud.name}.csv"
+    check_writable(path, overwrite)
+    columns = scalar_columns(output_columns(_plain(cloud), _segmentation(cloud)))
+    formats = []
+    for values in columns.values():
+        kind = values.dtype.kind
+        formats.append("%d" if kind in "iub" else "%.17g" if values.dtype.itemsize > 4 else "%.9g")
+    table = np.empty((cloud.scan.num_points, len(columns)), dtype=object)
+    for j, values in enumerate(columns.values()):
+        table[:, j] = values
+    with atomic_path(path, overwrite) as tmp:
+        np.savetxt(tmp, table, fmt=formats, delimiter=",", header=",".join(columns), comments="")
+    return path
+
+
+def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: str = "instance") -> Path:
+    """pcd, npz and colored-ply: the whole cloud through ``io.write_scan``."""
+    from icm3d_cli.io import write_scan
+
+    scan = _plain(cloud)
+    seg = _segmentation(cloud)
+    if fmt == "colored-ply":
+        from icm3d_cli.pipeline.segment_batch import coloured_scan
+
+        path = out / f"{cloud.name}.colored.ply"
+        scan = coloured_scan(scan, seg, color_by)
+    else:
+        path = out / f"{cloud.name}.{fmt}"
+    if path.resolve() == Path(str(cloud.scan.source)).resolve():
+        raise UsageError(f"the output {path} would replace its input; choose another -o folder")
+    return write_scan(path, scan, seg, overwrite=overwrite)
+
+
+def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
+                 label_map: Mapping[str, str] | None = None, color_by: str = "instance") -> Path:
+    """Write one labelled cloud as ``to``; returns the main output file."""
+    if to == "instances":
+        return write_instances(cloud, out, overwrite)
+    if to == "scannet":
+        return write_scannet(cloud, out, overwrite, label_map)
+    if to == "s3dis":
+        return write_s3dis(cloud, out, overwrite, label_map)
+    if to == "las":
+        return write_las(cloud, out, overwrite, label_map)
+    if to == "csv":
+        return write_csv(cloud, out, overwrite)
+    if to in ("pcd", "npz", "colored-ply"):
+        return write_copy(cloud, out, overwrite, to, color_by)
+    raise UsageError(f"unknown export format {to!r} (known: {', '.join(FORMATS)}, onnx, torchscript)")
+
+
+def export_files(inputs: Sequence[str | Path], to: str, out_dir: Path | None = None, overwrite: bool = False,
+                 label_map: Path | None = None, classes: Path | None = None, fields: str | None = None,
+                 color_by: str = "instance") -> list[Path]:
+    """Export every input (files, folders, globs); raises on the first failure (the CLI goes
+    file by file with :func:`export_cloud` to carry on past bad files)."""
+    if to not in FORMATS:
+        raise UsageError(f"unknown export format {to!r} (known: {', '.join(FORMATS)})")
+    mapping = parse_label_map(label_map) if label_map else None
+    names = read_class_list(classes) if classes else None
+    out = []
+    for path in expand_labelled(inputs):
+        cloud = load_labelled(path, names, fields)
+        out.append(export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by))
+    return out
+
+
+def expand_labelled(inputs: Sequence[str | Path]) -> list[Path]:
+    """Files as given; folders give their ``*.icm3d.*`` point clouds (segment's outputs)."""
+    from icm3d_cli.io import is_point_cloud
+    from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
+
+    found: list[Path] = []
+    for item in inputs:
+        if Path(str(item)).is_dir():
+            found.extend(p for p in sorted(Path(str(item)).iterdir())
+                         if p.is_file() and is_own_output(p) and is_point_cloud(p))
+        else:
+            found.extend(expand_inputs([item]))
+    if not found:
+        raise InputError("no labelled clouds found", ", ".join(map(str, inputs)))
+    return found

@@ -1,0 +1,414 @@
+"""``segment`` over many files: planning outputs, skipping finished files, writing each file's
+outputs, worker processes, and the run's ``summary.json``.
+
+Per input ``X.<ext>`` the outputs are ``X.icm3d.ply``, ``X.icm3d.json`` and, with ``preview``,
+``X.icm3d.png``, beside the input or under ``out_dir`` (folder inputs keep their subfolders
+there). The JSON is written last, so a file counts as done when all its outputs exist; a rerun
+of an interrupted batch skips done files and redoes the rest. Every output is written
+atomically. A file that fails is recorded and the batch goes on.
+
+With ``workers > 1`` files go to a pool of spawned processes; each loads the model once and uses
+``threads // workers`` torch threads. Block progress comes back through a queue.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from icm3d_cli.errors import EXIT_SOME_FAILED, Icm3dError, InputError, UsageError
+from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
+from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan, unit_warning
+
+if TYPE_CHECKING:
+    from icm3d_cli.pipeline.models import Model
+    from icm3d_cli.scan import Scan, Segmentation
+
+log = logging.getLogger("icm3d")
+
+COLOR_BY = ("none", "instance", "semantic")
+SUMMARY_NAME = "summary.json"
+BATCH_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Job:
+    """One input and its outputs; ``index`` is its position in the run."""
+
+    index: int
+    input: Path
+    ply: Path
+    json: Path
+    png: Path | None
+
+    def outputs(self) -> list[Path]:
+        return [p for p in (self.ply, self.png, self.json) if p is not None]
+
+    def done(self) -> bool:
+        return all(p.is_file() for p in self.outputs())
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How files are handled (the network settings are :class:`SegmentOptions`)."""
+
+    out_dir: Path | None = None
+    recursive: bool = False
+    overwrite: bool = False
+    preview: bool = False
+    color_by: str = "none"
+    fields: str | None = None
+    workers: int = 1
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.color_by not in COLOR_BY:
+            raise UsageError(f"--color-by must be one of {', '.join(COLOR_BY)}, got {self.color_by!r}")
+        if self.workers < 1:
+            raise UsageError(f"--workers must be at least 1, got {self.workers}")
+
+
+@dataclass
+class FileResult:
+    """What happened to one input. ``status``: ``ok``, ``skipped`` (outputs existed) or ``failed``."""
+
+    input: Path
+    output: Path
+    status: str
+    points: int | None = None
+    instances: int | None = None
+    seconds: float = 0.0
+    error: str | None = None
+    exit_code: int = 0
+    warnings: list[str] = field(default_factory=list)
+    traceback: str | None = None
+
+    def row(self) -> dict[str, Any]:
+        return {"input": str(self.input), "output": str(self.output), "status": self.status,
+                "points": self.points, "instances": self.instances, "seconds": round(self.seconds, 3),
+                "error": self.error}
+
+
+@dataclass
+class BatchResult:
+    jobs: list[Job]
+    results: list[FileResult]
+    summary: Path | None
+
+    @property
+    def failed(self) -> list[FileResult]:
+        return [r for r in self.results if r.status == "failed"]
+
+    def exit_code(self) -> int:
+        """0 when nothing failed; 1 when some failed and others succeeded; the failures' own code
+        (if they share one, else 1) when every input failed."""
+        failed = self.failed
+        if not failed:
+            return 0
+        if len(failed) < len(self.results):
+            return EXIT_SOME_FAILED
+        codes = {r.exit_code for r in failed}
+        return codes.pop() if len(codes) == 1 else EXIT_SOME_FAILED
+
+
+class Reporter:
+    """Progress callbacks of a batch; the default does nothing (the CLI shows a Rich display)."""
+
+    def start(self, jobs: Sequence[Job]) -> None: ...
+
+    def file_started(self, job: Job) -> None: ...
+
+    def blocks(self, job: Job, done: int, total: int) -> None: ...
+
+    def file_done(self, job: Job, result: FileResult) -> None: ...
+
+    def warning(self, message: str) -> None:
+        log.warning(message)
+
+    def close(self) -> None: ...
+
+
+# --- planning --------------------------------------------------------------------------------
+
+
+def output_stem(path: Path) -> str:
+    return path.stem + ".icm3d"
+
+
+def plan_jobs(inputs: Sequence[str | Path], out_dir: Path | None = None, recursive: bool = False,
+              preview: bool = False) -> list[Job]:
+    """One job per input file (see :func:`~icm3d_cli.pipeline.batch.expand_inputs`); glob matches
+    that are icm3d outputs are left out; two inputs that would write the same output are a usage
+    error; no file at all is an input error."""
+    seen: dict[Path, None] = {}
+    targets: list[tuple[Path, Path]] = []
+    for item in inputs:
+        text = str(item)
+        is_glob = any(ch in text for ch in "*?[") and not Path(text).exists()
+        root = Path(text) if Path(text).is_dir() else None
+        for path in expand_inputs([item], recursive=recursive):
+            if is_glob and is_own_output(path):
+                continue
+            key = path.resolve()
+            if key in seen:
+                continue
+            seen[key] = None
+            if out_dir is None:
+                dest = path.parent
+            elif root is not None:
+                dest = out_dir / path.parent.relative_to(root)
+            else:
+                dest = out_dir
+            targets.append((path, dest))
+    if not targets:
+        raise InputError("no point-cloud files found", ", ".join(str(i) for i in inputs))
+    jobs, owners = [], {}
+    for i, (path, dest) in enumerate(targets):
+        stem = output_stem(path)
+        ply = dest / f"{stem}.ply"
+        if ply.resolve() in owners:
+            raise UsageError(f"{path} and {owners[ply.resolve()]} would both write {ply}; "
+                             "rename one or segment them into different -o folders")
+        owners[ply.resolve()] = path
+        jobs.append(Job(i, path, ply, dest / f"{stem}.json", dest / f"{stem}.png" if preview else None))
+    return jobs
+
+
+def summary_path(inputs: Sequence[str | Path], jobs: Sequence[Job], out_dir: Path | None) -> Path | None:
+    """Where the run's summary goes: a run over a folder, a glob or several files writes
+    ``summary.json`` into ``out_dir``, else into the first folder input, else beside the first
+    input; a single file named on its own gets none."""
+    folders = [Path(str(i)) for i in inputs if Path(str(i)).is_dir()]
+    globbed = any(any(ch in str(i) for ch in "*?[") and not Path(str(i)).exists() for i in inputs)
+    if not folders and not globbed and len(jobs) <= 1:
+        return None
+    if out_dir is not None:
+        return out_dir / SUMMARY_NAME
+    if folders:
+        return folders[0] / SUMMARY_NAME
+    return jobs[0].input.parent / SUMMARY_NAME
+
+
+# --- one file --------------------------------------------------------------------------------
+
+
+class _Capture(logging.Handler):
+    """Collects the icm3d warnings of one file (worker processes hand them back this way)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def coloured_scan(scan: Scan, segmentation: Segmentation, color_by: str) -> Scan:
+    """The scan to write: with ``color_by`` instance/semantic its rgb shows the labels (the
+    input's own colours kept as ``input_red/green/blue``), else unchanged."""
+    if color_by == "none":
+        return scan
+    from icm3d_cli.render import label_colours
+
+    labels = segmentation.instance if color_by == "instance" else segmentation.semantic.astype(np.int64) + 1
+    extra = dict(scan.extra)
+    if scan.rgb is not None:
+        extra = {**{f"input_{c}": scan.rgb[:, i].copy() for i, c in enumerate(("red", "green", "blue"))}, **extra}
+    return replace(scan, rgb=label_colours(labels), extra=extra, field_sources={k: v for k, v in scan.field_sources.items() if k != "rgb"})
+
+
+def _existing(job: Job) -> FileResult:
+    """A skipped job, with its counts read back from its JSON where possible."""
+    points = instances = None
+    try:
+        doc = json.loads(job.json.read_text(encoding="utf-8"))
+        points, instances = doc.get("num_points"), doc.get("num_instances")
+    except (OSError, ValueError, AttributeError):
+        pass
+    return FileResult(job.input, job.ply, "skipped", points, instances)
+
+
+def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOptions,
+                 progress=None) -> FileResult:
+    """Read, segment and write one job; errors become a failed :class:`FileResult`."""
+    from icm3d_cli.io import read_scan, write_scan
+    from icm3d_cli.io.atomic import write_bytes_atomic
+    from icm3d_cli.pipeline.summary import scan_summary
+
+    capture = _Capture()
+    log.addHandler(capture)
+    t0 = time.perf_counter()
+    result = FileResult(job.input, job.ply, "ok")
+    try:
+        scan = read_scan(job.input, fields=batch.fields)
+        result.points = scan.num_points
+        xyz = scan.local_xyz()
+        message = unit_warning(xyz * np.float32(options.scale) if options.scale != 1.0 else xyz)
+        if message:
+            log.warning("%s: %s", job.input, message)
+        segmentation, timings = segment_scan(scan, model, options, progress)
+        result.instances = len(segmentation.instances)
+        write_scan(job.ply, coloured_scan(scan, segmentation, batch.color_by), segmentation, overwrite=True)
+        if job.png is not None:
+            from icm3d_cli.render import label_colours, render_views
+
+            render_views(scan.xyz, label_colours(segmentation.instance), job.png,
+                         title=f"{job.input.name}: {len(segmentation.instances)} instances", overwrite=True)
+        timings["total"] = time.perf_counter() - t0
+        settings = options.resolved(model) | {"color_by": batch.color_by}
+        doc = scan_summary(scan, segmentation, model.name, model.sha256, model.class_names, settings, timings)
+        write_bytes_atomic(job.json, (json.dumps(doc, indent=2) + "\n").encode("utf-8"), overwrite=True)
+    except Icm3dError as e:
+        result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
+        result.traceback = traceback.format_exc()
+    except MemoryError:
+        result.status, result.error, result.exit_code = "failed", f"{job.input}: out of memory", EXIT_SOME_FAILED
+    except Exception as e:  # noqa: BLE001 - one bad file must not stop the batch
+        result.status, result.exit_code = "failed", EXIT_SOME_FAILED
+        result.error = f"{job.input}: internal error: {type(e).__name__}: {e}"
+        result.traceback = traceback.format_exc()
+    finally:
+        log.removeHandler(capture)
+    result.seconds = time.perf_counter() - t0
+    result.warnings = capture.messages
+    return result
+
+
+# --- workers ---------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(folder: str, device: str, precision: str, threads: int, queue) -> None:
+    import torch
+
+    from icm3d_cli.pipeline.models import open_model
+
+    torch.set_num_threads(threads)
+    logger = logging.getLogger("icm3d")
+    logger.handlers.clear()
+    logger.addHandler(logging.NullHandler())
+    logger.setLevel(logging.WARNING)
+    logger.propagate = False
+    _WORKER["model"] = open_model(folder, device, precision)
+    _WORKER["queue"] = queue
+
+
+def _worker_run(job: Job, options: SegmentOptions, batch: BatchOptions) -> FileResult:
+    queue = _WORKER["queue"]
+    last = [0.0]
+
+    def progress(done: int, total: int) -> None:
+        now = time.monotonic()
+        if done == total or now - last[0] > 0.2:
+            last[0] = now
+            queue.put((job.index, done, total))
+
+    return segment_file(job, _WORKER["model"], options, batch, progress)
+
+
+def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch: BatchOptions,
+                  reporter: Reporter, results: dict[int, FileResult]) -> None:
+    import multiprocessing as mp
+    import queue as queue_mod
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    import torch
+
+    ctx = mp.get_context("spawn")
+    events = ctx.Queue()
+    workers = min(batch.workers, len(jobs))
+    threads = max(1, (batch.threads or torch.get_num_threads()) // workers)
+    by_index = {j.index: j for j in jobs}
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
+        pending = {}
+        for job in jobs:
+            pending[pool.submit(_worker_run, job, options, batch)] = job
+        started: set[int] = set()
+        try:
+            while pending:
+                done, _ = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        index, d, total = events.get_nowait()
+                    except queue_mod.Empty:
+                        break
+                    if index not in started:
+                        started.add(index)
+                        reporter.file_started(by_index[index])
+                    reporter.blocks(by_index[index], d, total)
+                for fut in done:
+                    job = pending.pop(fut)
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool as e:
+                        result = FileResult(job.input, job.ply, "failed", error=f"{job.input}: worker process died ({e})",
+                                            exit_code=EXIT_SOME_FAILED)
+                    for message in result.warnings:
+                        reporter.warning(message)
+                    results[job.index] = result
+                    reporter.file_done(job, result)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+# --- the batch -------------------------------------------------------------------------------
+
+
+def write_summary(path: Path, model: Model, results: Sequence[FileResult]) -> None:
+    from icm3d_cli.io.atomic import write_bytes_atomic
+
+    doc = {
+        "icm3d_batch_version": BATCH_VERSION,
+        "model": {"name": model.name, "sha256": model.sha256},
+        "num_files": len(results),
+        "num_ok": sum(r.status == "ok" for r in results),
+        "num_skipped": sum(r.status == "skipped" for r in results),
+        "num_failed": sum(r.status == "failed" for r in results),
+        "failed": [str(r.input) for r in results if r.status == "failed"],
+        "files": [r.row() for r in results],
+    }
+    write_bytes_atomic(path, (json.dumps(doc, indent=2) + "\n").encode("utf-8"), overwrite=True)
+
+
+def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOptions = SegmentOptions(),
+              batch: BatchOptions = BatchOptions(), reporter: Reporter | None = None) -> BatchResult:
+    """Segment every input (files, folders, globs); see the module docstring."""
+    reporter = reporter or Reporter()
+    jobs = plan_jobs(inputs, batch.out_dir, batch.recursive, batch.preview)
+    summary = summary_path(inputs, jobs, batch.out_dir)
+    results: dict[int, FileResult] = {}
+    todo = []
+    reporter.start(jobs)
+    try:
+        for job in jobs:
+            if job.done() and not batch.overwrite:
+                results[job.index] = _existing(job)
+                reporter.file_done(job, results[job.index])
+            else:
+                todo.append(job)
+        if batch.workers > 1 and len(todo) > 1:
+            _run_parallel(todo, model, options, batch, reporter, results)
+        else:
+            for job in todo:
+                reporter.file_started(job)
+                result = segment_file(job, model, options, batch, lambda d, t, job=job: reporter.blocks(job, d, t))
+                results[job.index] = result
+                reporter.file_done(job, result)
+    finally:
+        reporter.close()
+        ordered = [results[j.index] for j in jobs if j.index in results]
+        if summary is not None and ordered:
+            write_summary(summary, model, ordered)
+    return BatchResult(jobs, [results[j.index] for j in jobs], summary)

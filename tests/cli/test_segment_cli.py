@@ -1,0 +1,231 @@
+"""``icm3d segment`` end to end through the CLI: outputs, order, batches, resume, determinism."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from icm3d_cli.cli.app import app
+from icm3d_cli.io import read_scan, write_scan
+from tests.pipeline.test_segment_models import box_room, make_model_folder
+
+runner = CliRunner()
+REPO = Path(__file__).resolve().parents[2]
+TRAINED = REPO / "models" / "indoor-synthetic"
+
+
+def run(*args: str):
+    return runner.invoke(app, ["--threads", "1", *map(str, args)])
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    return make_model_folder(tmp_path_factory.mktemp("models") / "tiny")
+
+
+def scan_file(path: Path, seed: int = 0, nan: bool = False) -> Path:
+    scan, _, _ = box_room(seed=seed, room=(2.0, 1.5), boxes=3, density=1000.0, encode=False)
+    rng = np.random.default_rng(seed)
+    scan.extra = {"intensity": rng.random(scan.num_points).astype(np.float32)}
+    if nan:
+        scan.xyz[::50, 2] = np.nan
+    write_scan(path, scan)
+    return path
+
+
+@pytest.fixture
+def folder(tmp_path) -> Path:
+    d = tmp_path / "scans"
+    d.mkdir()
+    scan_file(d / "a.ply", 0, nan=True)
+    scan_file(d / "b.ply", 1)
+    (d / "broken.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nend_header\n\x00")
+    return d
+
+
+def test_missing_default_model_exits_4_naming_the_folder(tmp_path, monkeypatch):
+    from icm3d_cli.pipeline import models
+
+    monkeypatch.setattr(models, "shipped_models_dir", lambda: tmp_path / "models")
+    monkeypatch.delenv("ICM3D_MODELS", raising=False)
+    result = run("segment", scan_file(tmp_path / "x.ply"))
+    assert result.exit_code == 4
+    assert "model folder 'indoor-synthetic' is missing" in result.stderr
+    assert "Traceback" not in result.stderr and result.stdout == ""
+    assert not (tmp_path / "x.icm3d.ply").exists()
+
+
+def test_one_file_every_point_labelled_in_order_with_its_fields(tmp_path, model):
+    src = scan_file(tmp_path / "room.ply", nan=True)
+    result = run("segment", src, "-m", model)
+    assert result.exit_code == 0, result.stderr
+    from plyfile import PlyData
+
+    original = read_scan(src)
+    vertex = PlyData.read(str(tmp_path / "room.icm3d.ply"))["vertex"]
+    names = [p.name for p in vertex.properties]
+    assert names[:6] == ["x", "y", "z", "red", "green", "blue"] and names[-3:] == ["instance", "semantic", "score"]
+    assert "intensity" in names
+    assert np.array_equal(np.c_[vertex["x"], vertex["y"], vertex["z"]], original.xyz, equal_nan=True)
+    assert np.array_equal(vertex["intensity"], original.extra["intensity"])
+    finite = original.finite_mask()
+    assert (vertex["instance"][finite] > 0).all() and (vertex["instance"][~finite] == 0).all()
+    assert (vertex["semantic"][~finite] == -1).all()
+    doc = json.loads((tmp_path / "room.icm3d.json").read_text())
+    assert doc["num_points"] == original.num_points and doc["model"]["name"] == "tiny"
+    assert doc["num_non_finite"] == int((~finite).sum()) and doc["classes"][0] == "floor"
+    for row in doc["instances"]:
+        assert set(row) == {"id", "class_id", "class_name", "score", "num_points", "centroid", "bbox_min", "bbox_max"}
+        mask = vertex["instance"] == row["id"]
+        assert row["num_points"] == int(mask.sum())
+        assert np.allclose(row["centroid"], original.xyz[mask].astype(np.float64).mean(0), atol=1e-5)
+        assert np.allclose(row["bbox_min"], original.xyz[mask].min(0), atol=1e-5)
+    assert not (tmp_path / "summary.json").exists()  # one file: no batch summary
+
+
+def test_folder_with_a_corrupt_file_resume_and_overwrite(folder, model):
+    first = run("segment", folder, "-m", model)
+    assert first.exit_code == 1
+    assert "broken.ply" in first.stderr and "1 of 3 files failed" in first.stderr
+    assert "Traceback" not in first.stderr
+    for name in ("a", "b"):
+        assert (folder / f"{name}.icm3d.ply").is_file() and (folder / f"{name}.icm3d.json").is_file()
+    assert not (folder / "broken.icm3d.ply").exists()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["failed"] == [str(folder / "broken.ply")] and summary["num_ok"] == 2
+    rows = {Path(r["input"]).name: r for r in summary["files"]}
+    assert rows["broken.ply"]["status"] == "failed" and "broken.ply" in rows["broken.ply"]["error"]
+    assert rows["a.ply"]["points"] > 0 and rows["a.ply"]["instances"] >= 1 and rows["a.ply"]["error"] is None
+    assert not list(folder.glob(".*tmp*"))  # no temporary files left behind
+
+    stamp = (folder / "a.icm3d.ply").stat().st_mtime_ns
+    os.utime(folder / "a.icm3d.ply", ns=(stamp - 10**9, stamp - 10**9))
+    again = run("segment", folder, "-m", model)
+    assert again.exit_code == 1  # the broken file still fails
+    assert "skipped" in again.stderr
+    assert (folder / "a.icm3d.ply").stat().st_mtime_ns == stamp - 10**9
+    summary = json.loads((folder / "summary.json").read_text())
+    assert {r["status"] for r in summary["files"]} == {"skipped", "failed"}
+    assert all(r["points"] for r in summary["files"] if r["status"] == "skipped")
+
+    (folder / "broken.ply").unlink()
+    redo = run("segment", folder, "-m", model, "--overwrite")
+    assert redo.exit_code == 0, redo.stderr
+    assert (folder / "a.icm3d.ply").stat().st_mtime_ns != stamp - 10**9
+    assert json.loads((folder / "summary.json").read_text())["num_ok"] == 2
+
+
+def test_an_interrupted_file_is_redone(folder, model, tmp_path):
+    (folder / "broken.ply").unlink()
+    assert run("segment", folder, "-m", model).exit_code == 0
+    (folder / "b.icm3d.json").unlink()  # as if killed between the PLY and the JSON
+    result = run("segment", folder, "-m", model)
+    assert result.exit_code == 0
+    assert "wrote" in result.stderr and "b.icm3d.ply" in result.stderr
+    assert (folder / "b.icm3d.json").is_file()
+
+
+def test_every_input_failing_exits_with_their_code(tmp_path, model):
+    bad = tmp_path / "bad.ply"
+    bad.write_text("not a ply")
+    assert run("segment", bad, "-m", model).exit_code == 3
+    assert run("segment", tmp_path / "missing.ply", "-m", model).exit_code == 3
+    assert run("segment", str(tmp_path / "*.xyz"), "-m", model).exit_code == 3
+
+
+def test_same_input_and_model_give_identical_outputs(tmp_path, model):
+    src = scan_file(tmp_path / "s.ply", seed=3)
+    for out in ("one", "two"):
+        assert run("segment", src, "-m", model, "-o", tmp_path / out, "--preview").exit_code == 0
+    for suffix in (".ply", ".png"):
+        assert (tmp_path / "one" / f"s.icm3d{suffix}").read_bytes() == (tmp_path / "two" / f"s.icm3d{suffix}").read_bytes()
+    a, b = (json.loads((tmp_path / out / "s.icm3d.json").read_text()) for out in ("one", "two"))
+    assert a.pop("timings").keys() == b.pop("timings").keys()
+    assert a == b
+
+
+def test_out_dir_keeps_subfolders_and_globs_skip_own_outputs(tmp_path, model):
+    scan_file(tmp_path / "in" / "x" / "r.ply")
+    scan_file(tmp_path / "in" / "y" / "r.ply", seed=1)
+    result = run("segment", tmp_path / "in", "--recursive", "-m", model, "-o", tmp_path / "out")
+    assert result.exit_code == 0, result.stderr
+    assert (tmp_path / "out" / "x" / "r.icm3d.ply").is_file() and (tmp_path / "out" / "y" / "r.icm3d.ply").is_file()
+    assert (tmp_path / "out" / "summary.json").is_file()
+    collide = run("segment", tmp_path / "in" / "x" / "r.ply", tmp_path / "in" / "y" / "r.ply", "-m", model, "-o", tmp_path / "flat")
+    assert collide.exit_code == 2 and "would both write" in collide.stderr
+    scan_file(tmp_path / "g" / "s.ply")
+    assert run("segment", str(tmp_path / "g" / "*.ply"), "-m", model).exit_code == 0
+    again = run("segment", str(tmp_path / "g" / "*.ply"), "-m", model)
+    assert again.exit_code == 0 and "s.icm3d.icm3d" not in again.stderr
+    assert not (tmp_path / "g" / "s.icm3d.icm3d.ply").exists()
+
+
+def test_color_by_instance_recolours_and_keeps_the_input_colours(tmp_path, model):
+    src = scan_file(tmp_path / "c.ply")
+    assert run("segment", src, "-m", model, "--color-by", "instance").exit_code == 0
+    from icm3d_cli.render import label_colours
+
+    out = read_scan(tmp_path / "c.icm3d.ply")
+    original = read_scan(src)
+    assert np.array_equal(out.rgb, label_colours(out.extra["instance"] if "instance" in out.extra else out.instance))
+    assert np.array_equal(np.c_[out.extra["input_red"], out.extra["input_green"], out.extra["input_blue"]], original.rgb)
+
+
+def test_usage_errors_and_the_units_warning(tmp_path, model):
+    src = scan_file(tmp_path / "u.ply")
+    assert run("segment", src, "-m", model, "--color-by", "rainbow").exit_code == 2
+    assert run("segment", src, "-m", model, "--workers", "0").exit_code == 2
+    assert run("segment", src, "-m", model, "--score-threshold", "2").exit_code == 2
+    assert run("segment", src, "-m", model, "--precision", "fp8").exit_code == 2
+    assert run("segment", src, "-m", tmp_path / "nomodel").exit_code == 4
+    assert list(tmp_path.glob("*.icm3d.*")) == []
+    scan = read_scan(src)
+    scan.xyz = scan.xyz * 1000.0
+    write_scan(tmp_path / "mm.ply", scan)
+    result = run("segment", tmp_path / "mm.ply", "-m", model, "--block-size", "1000", "--stride", "500", "--voxel-size", "20")
+    assert result.exit_code == 0 and "--scale 0.001" in result.stderr
+    quiet = run("segment", tmp_path / "mm.ply", "-m", model, "--scale", "0.001", "--overwrite")
+    assert quiet.exit_code == 0 and "--scale" not in quiet.stderr
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_outputs_as_one_process(tmp_path, model):
+    for i in range(3):
+        scan_file(tmp_path / "in" / f"w{i}.ply", seed=i)
+    assert run("segment", tmp_path / "in", "-m", model, "-o", tmp_path / "serial").exit_code == 0
+    result = run("segment", tmp_path / "in", "-m", model, "-o", tmp_path / "pool", "--workers", "2")
+    assert result.exit_code == 0, result.stderr
+    for i in range(3):
+        assert (tmp_path / "serial" / f"w{i}.icm3d.ply").read_bytes() == (tmp_path / "pool" / f"w{i}.icm3d.ply").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TRAINED.is_dir(), reason=f"the trained model {TRAINED} is not there yet")
+def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
+    """The shipped model on the example room (seed 9001, never trained on): most furniture
+    instances found with IoU >= 0.5."""
+    from icm3d_cli.data.classes import INDOOR_STUFF
+
+    room = REPO / "examples" / "room.ply"
+    assert run("segment", room, "-o", tmp_path).exit_code == 0
+    gt = read_scan(room)
+    pred = read_scan(tmp_path / "room.icm3d.ply")
+    names = [n.strip() for n in (REPO / "examples" / "classes.txt").read_text().splitlines() if n.strip()]
+    stuff = [i for i, n in enumerate(names) if n in INDOOR_STUFF]
+    gt_inst = np.where(np.isin(gt.semantic, stuff), 0, gt.instance)
+    pred_inst = pred.instance
+    found = total = 0
+    for g in np.unique(gt_inst[gt_inst > 0]):
+        mask = gt_inst == g
+        if mask.sum() < 200:
+            continue
+        total += 1
+        ids, counts = np.unique(pred_inst[mask & (pred_inst > 0)], return_counts=True)
+        if len(ids) and counts.max() / np.sum(mask | (pred_inst == ids[counts.argmax()])) >= 0.5:
+            found += 1
+    assert total > 0 and found / total >= 0.5, f"found {found} of {total} objects"

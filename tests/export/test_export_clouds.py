@@ -1,0 +1,158 @@
+"""Every cloud export format, written through the CLI and read back by another library."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from icm3d_cli.cli.app import app
+from icm3d_cli.data.classes import INDOOR_CLASSES
+from icm3d_cli.io import write_scan
+from icm3d_cli.scan import Scan, Segmentation
+
+runner = CliRunner()
+CHAIR, DESK, CEILING = INDOOR_CLASSES.index("chair"), INDOOR_CLASSES.index("desk"), INDOOR_CLASSES.index("ceiling")
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture
+def labelled(tmp_path) -> tuple[Path, Scan, Segmentation]:
+    """``room.icm3d.ply`` as segment writes it (float64 xyz, colours, an extra field) with its
+    JSON summary: instances 1 (chair, 2 pieces of class), 2 (desk), 3 (ceiling), and unlabelled points."""
+    rng = np.random.default_rng(0)
+    n = 600
+    xyz = rng.random((n, 3)) * [4.0, 3.0, 2.5] + [1000.0, 2000.0, 0.0]
+    instance = np.repeat(np.array([0, 1, 2, 3], np.int32), n // 4)
+    semantic = np.select([instance == 1, instance == 2, instance == 3], [CHAIR, DESK, CEILING], -1).astype(np.int32)
+    semantic[150:155] = DESK  # a few stray votes: the instance's class is still its majority
+    score = np.select([instance == 1, instance == 2, instance == 3], [0.9, 0.7, 0.5], 0.0).astype(np.float32)
+    scan = Scan(xyz=xyz, rgb=rng.integers(0, 256, (n, 3), dtype=np.uint8), extra={"intensity": rng.random(n).astype(np.float32)})
+    seg = Segmentation(instance, semantic, score)
+    path = tmp_path / "room.icm3d.ply"
+    write_scan(path, scan, seg)
+    (tmp_path / "room.icm3d.json").write_text(json.dumps({"classes": list(INDOOR_CLASSES)}))
+    return path, scan, seg
+
+
+def test_instances_one_ply_each_and_an_index(labelled, tmp_path):
+    from plyfile import PlyData
+
+    path, scan, seg = labelled
+    assert run("export", path, "--to", "instances", "-o", tmp_path / "out").exit_code == 0
+    folder = tmp_path / "out" / "room.instances"
+    index = json.loads((folder / "index.json").read_text())
+    assert [r["id"] for r in index["instances"]] == [1, 2, 3]
+    assert [r["class_name"] for r in index["instances"]] == ["chair", "desk", "ceiling"]
+    for row in index["instances"]:
+        vertex = PlyData.read(str(folder / row["file"]))["vertex"]
+        mask = seg.instance == row["id"]
+        assert row["num_points"] == len(vertex.data) == mask.sum()
+        assert np.array_equal(np.c_[vertex["x"], vertex["y"], vertex["z"]], scan.xyz[mask])
+        assert np.array_equal(vertex["intensity"], scan.extra["intensity"][mask])
+        assert (vertex["instance"] == row["id"]).all()
+
+
+def test_scannet_submission_layout(labelled, tmp_path):
+    path, _, seg = labelled
+    assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub").exit_code == 0
+    lines = (tmp_path / "sub" / "room.txt").read_text().splitlines()
+    assert len(lines) == 2  # the ceiling has no ScanNet id and is left out
+    ids = {}
+    for line in lines:
+        mask_file, label, score = line.split()
+        mask = np.loadtxt(tmp_path / "sub" / mask_file, dtype=np.int64)
+        assert mask.shape == (len(seg.instance),) and set(np.unique(mask)) <= {0, 1}
+        inst = int(np.unique(seg.instance[mask == 1])[0])
+        assert (mask == (seg.instance == inst)).all()
+        ids[inst] = (int(label), float(score))
+    assert ids[1] == (5, pytest.approx(0.9)) and ids[2][0] == 14  # chair -> NYU40 5, desk -> 14
+    label_map = tmp_path / "map.txt"
+    label_map.write_text("# custom ids\nchair 99\nceiling=77\n")
+    assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub2", "--label-map", label_map).exit_code == 0
+    labels = sorted(int(line.split()[1]) for line in (tmp_path / "sub2" / "room.txt").read_text().splitlines())
+    assert labels == [77, 99]
+
+
+def test_s3dis_annotations(labelled, tmp_path):
+    path, scan, seg = labelled
+    assert run("export", path, "--to", "s3dis", "-o", tmp_path).exit_code == 0
+    room = tmp_path / "room"
+    names = sorted(p.name for p in (room / "Annotations").iterdir())
+    assert names == ["ceiling_1.txt", "chair_1.txt", "table_1.txt"]  # desk is S3DIS "table"
+    chair = np.loadtxt(room / "Annotations" / "chair_1.txt")
+    assert chair.shape == ((seg.instance == 1).sum(), 6)
+    assert np.allclose(chair[:, :3], scan.xyz[seg.instance == 1], atol=1e-6)
+    assert np.array_equal(chair[:, 3:], scan.rgb[seg.instance == 1])
+    assert np.loadtxt(room / "room.txt").shape == (scan.num_points, 6)
+
+
+def test_las_with_classification_and_instance_extra_bytes(labelled, tmp_path):
+    laspy = pytest.importorskip("laspy")
+    path, scan, seg = labelled
+    assert run("export", path, "--to", "las", "-o", tmp_path).exit_code == 0
+    las = laspy.read(str(tmp_path / "room.las"))
+    assert str(las.header.version) == "1.4"
+    assert np.allclose(np.c_[las.x, las.y, las.z], scan.xyz, atol=1e-4)
+    assert np.array_equal(np.asarray(las.instance), seg.instance)
+    assert np.array_equal(np.asarray(las.semantic), seg.semantic)
+    assert np.allclose(np.asarray(las.score), seg.score)
+    expected = np.where(seg.semantic >= 0, 64 + seg.semantic, 1)
+    assert np.array_equal(np.asarray(las.classification), expected)
+    assert np.array_equal(np.asarray(las.red) // 257, scan.rgb[:, 0])
+    label_map = tmp_path / "codes.json"
+    label_map.write_text(json.dumps({"chair": 10, str(DESK): 11}))
+    assert run("export", path, "--to", "las", "-o", tmp_path / "m", "--label-map", label_map).exit_code == 0
+    las = laspy.read(str(tmp_path / "m" / "room.las"))
+    assert set(np.unique(np.asarray(las.classification)[seg.instance == 1])) == {10, 11}  # stray desk votes
+
+
+def test_pcd_npz_csv_and_colored_ply_read_back(labelled, tmp_path):
+    import open3d as o3d
+    from plyfile import PlyData
+
+    from icm3d_cli.render import label_colours
+
+    path, scan, seg = labelled
+    for fmt in ("pcd", "npz", "csv", "colored-ply"):
+        result = run("export", path, "--to", fmt, "-o", tmp_path / "o")
+        assert result.exit_code == 0, result.stderr
+    pcd = o3d.t.io.read_point_cloud(str(tmp_path / "o" / "room.pcd"))
+    assert np.allclose(pcd.point.positions.numpy(), scan.xyz)
+    assert np.array_equal(pcd.point.instance.numpy().ravel(), seg.instance)
+    npz = np.load(tmp_path / "o" / "room.npz")
+    assert np.array_equal(npz["instance"], seg.instance) and np.array_equal(npz["semantic"], seg.semantic)
+    assert np.array_equal(npz["xyz"], scan.xyz) if "xyz" in npz else np.array_equal(npz["x"], scan.xyz[:, 0])
+    header = (tmp_path / "o" / "room.csv").read_text().splitlines()[0].split(",")
+    table = np.loadtxt(tmp_path / "o" / "room.csv", delimiter=",", skiprows=1)
+    assert header[:3] == ["x", "y", "z"] and header[-3:] == ["instance", "semantic", "score"]
+    assert np.array_equal(table[:, :3], scan.xyz)  # 17 significant digits: exact
+    assert np.array_equal(table[:, header.index("instance")], seg.instance)
+    assert np.allclose(table[:, header.index("intensity")], scan.extra["intensity"])
+    vertex = PlyData.read(str(tmp_path / "o" / "room.colored.ply"))["vertex"]
+    rgb = np.c_[vertex["red"], vertex["green"], vertex["blue"]]
+    assert np.array_equal(rgb, label_colours(seg.instance))
+    assert np.array_equal(np.c_[vertex["input_red"], vertex["input_green"], vertex["input_blue"]], scan.rgb)
+
+
+def test_bad_inputs_existing_outputs_and_usage(labelled, tmp_path):
+    path, scan, _ = labelled
+    unlabelled = tmp_path / "plain.ply"
+    write_scan(unlabelled, scan)
+    assert run("export", unlabelled, "--to", "npz").exit_code == 3
+    mixed = run("export", unlabelled, path, "--to", "npz", "-o", tmp_path / "x")
+    assert mixed.exit_code == 1 and (tmp_path / "x" / "room.npz").is_file() and "plain.ply" in mixed.stderr
+    again = run("export", path, "--to", "npz", "-o", tmp_path / "x")
+    assert again.exit_code == 2 and "--overwrite" in again.stderr
+    assert run("export", path, "--to", "npz", "-o", tmp_path / "x", "--overwrite").exit_code == 0
+    assert run("export", path, "--to", "gltf").exit_code == 2
+    assert run("export", path, "--to", "onnx").exit_code == 2
+    assert run("export", "--to", "npz").exit_code == 2
+    folder = run("export", tmp_path, "--to", "csv", "-o", tmp_path / "f")  # a folder: its *.icm3d.* clouds
+    assert folder.exit_code == 0 and (tmp_path / "f" / "room.csv").is_file() and not (tmp_path / "f" / "plain.csv").exists()

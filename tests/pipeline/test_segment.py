@@ -1,0 +1,169 @@
+"""The whole-scan pipeline: thinning, tiling, network, decoding, merging, labels back to every
+point. An oracle network (ground truth hidden in the colours) gives a known answer; a random
+network checks the real network path."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.pipeline.segment import SegmentOptions, check_area, segment_scan, unit_warning, voxel_thin
+from icm3d_cli.scan import Scan
+from tests.pipeline.test_segment_models import box_room, model_folder, oracle_model  # noqa: F401 (fixture)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on a busy 2-core machine more threads only spin."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def oracle(tmp_path_factory):
+    return oracle_model(tmp_path_factory.mktemp("oracle"))
+
+
+def best_iou(gt: np.ndarray, pred: np.ndarray) -> dict[int, float]:
+    out = {}
+    for g in np.unique(gt[gt > 0]):
+        mask = gt == g
+        ids, counts = np.unique(pred[mask & (pred > 0)], return_counts=True)
+        if len(ids) == 0:
+            out[int(g)] = 0.0
+            continue
+        p = ids[counts.argmax()]
+        out[int(g)] = float(counts.max() / np.sum(mask | (pred == p)))
+    return out
+
+
+def test_voxel_thin_keeps_the_first_point_of_each_cube_in_input_order():
+    xyz = np.array([[0.05, 0, 0], [0.01, 0, 0], [0.03, 0.0, 0], [0.5, 0.5, 0.5], [0.011, 0.001, 0.0]], np.float32)
+    keep, owner = voxel_thin(xyz, 0.02)
+    cells = np.floor((xyz - xyz.min(0)) / 0.02)
+    assert keep.tolist() == sorted(keep.tolist())  # representatives in input order
+    for i in range(len(xyz)):
+        rep = keep[owner[i]]
+        assert (cells[rep] == cells[i]).all() and rep <= i
+    assert len(keep) == len(np.unique(cells, axis=0))
+    keep0, owner0 = voxel_thin(xyz, 0.0)
+    assert keep0.tolist() == list(range(5)) and owner0.tolist() == list(range(5))
+
+
+def test_oracle_objects_are_recovered_and_every_point_labelled(oracle):
+    scan, gt, sem = box_room(seed=0)
+    seg, timings = segment_scan(scan, oracle)
+    assert len(seg.instance) == scan.num_points
+    ious = best_iou(gt, seg.instance)
+    assert len(ious) == 5 and min(ious.values()) > 0.9, ious
+    assert len(seg.instances) == 5
+    floor = gt == 0
+    assert (seg.instance[floor] == 0).mean() > 0.95  # the floor is no instance in this scene
+    boxes = gt > 0
+    assert (seg.semantic[boxes] == sem[boxes]).mean() > 0.97
+    assert (seg.semantic[floor] == 0).mean() > 0.97
+    for info in seg.instances:  # the table agrees with the per-point labels
+        assert info.num_points == int((seg.instance == info.id).sum())
+        assert np.allclose(seg.score[seg.instance == info.id], info.score)
+    assert timings["blocks"] > 0 and timings["network"] >= 0
+    first = [int(np.flatnonzero(seg.instance == k)[0]) for k in range(1, 6)]
+    assert first == sorted(first)  # ids numbered by first point in scan order
+
+
+def test_dense_scans_cost_as_much_as_their_area(oracle):
+    """Ten copies of every point (jittered within a millimetre) feed the network about as many
+    points as the scan itself, and every copy gets its original's label."""
+    scan, gt, _ = box_room(seed=1)
+    rng = np.random.default_rng(0)
+    dense_xyz = np.repeat(scan.xyz, 10, axis=0) + rng.uniform(-5e-4, 5e-4, (scan.num_points * 10, 3))
+    order = rng.permutation(len(dense_xyz))
+    dense = Scan(xyz=dense_xyz[order], rgb=np.repeat(scan.rgb, 10, axis=0)[order])
+    seg_sparse, t_sparse = segment_scan(scan, oracle)
+    seg_dense, t_dense = segment_scan(dense, oracle)
+    assert t_dense["kept"] <= 1.2 * t_sparse["kept"]
+    assert t_dense["blocks"] <= 1.5 * t_sparse["blocks"]  # samples per window: a step function
+    ious = best_iou(np.repeat(gt, 10)[order], seg_dense.instance)
+    assert min(ious.values()) > 0.9, ious
+
+
+def test_non_finite_points_stay_unlabelled_and_order_is_kept(oracle):
+    scan, gt, _ = box_room(seed=2)
+    xyz = scan.xyz.copy()
+    bad = np.arange(0, scan.num_points, 97)
+    xyz[bad, 1] = np.nan
+    xyz[bad[::2], 0] = np.inf
+    seg, _ = segment_scan(replace(scan, xyz=xyz), oracle)
+    assert (seg.instance[bad] == 0).all() and (seg.semantic[bad] == -1).all() and (seg.score[bad] == 0).all()
+    good = np.ones(scan.num_points, bool)
+    good[bad] = False
+    ious = best_iou(np.where(good, gt, 0), np.where(good, seg.instance, 0))
+    assert min(ious.values()) > 0.9
+
+
+def test_all_points_non_finite_gives_an_empty_segmentation(oracle):
+    seg, _ = segment_scan(Scan(xyz=np.full((5, 3), np.nan)), oracle)
+    assert seg.instances == [] and (seg.instance == 0).all() and (seg.semantic == -1).all()
+
+
+def test_georeferenced_and_millimetre_scans_give_the_same_labels(oracle):
+    scan, _, _ = box_room(seed=3)
+    base, _ = segment_scan(scan, oracle)
+    geo, _ = segment_scan(replace(scan, xyz=scan.xyz + [512_345.25, 5_401_234.5, 312.0]), oracle)
+    assert (geo.instance == base.instance).all() and (geo.semantic == base.semantic).all()
+    mm = replace(scan, xyz=scan.xyz * 1000.0)
+    assert "--scale 0.001" in unit_warning(mm.xyz)
+    assert unit_warning(scan.xyz) is None
+    scaled, _ = segment_scan(mm, oracle, SegmentOptions(scale=0.001))
+    assert (scaled.instance == base.instance).mean() > 0.999
+
+
+def test_a_square_kilometre_scan_is_refused_as_a_units_mistake(oracle):
+    xyz = np.array([[0.0, 0.0, 0.0], [1500.0, 2000.0, 3.0]], np.float32)
+    with pytest.raises(InputError, match="--scale"):
+        check_area(xyz, oracle.blocks)
+    assert "centimetres" in unit_warning(np.array([[0, 0, 0], [800.0, 600.0, 280.0]]))
+
+
+def test_the_random_network_path_is_deterministic(model_folder):
+    from icm3d_cli.pipeline.models import open_model
+
+    model = open_model(model_folder)
+    scan, _, _ = box_room(seed=4, encode=False)
+    a, _ = segment_scan(scan, model)
+    b, _ = segment_scan(scan, model)
+    assert (a.instance == b.instance).all() and (a.score == b.score).all() and (a.semantic == b.semantic).all()
+    assert (a.instance > 0).all()  # the candidate-happy test model labels every point
+    assert set(np.unique(a.semantic)) <= set(range(model.config.num_classes))
+
+
+def test_options_are_checked_and_resolved(model_folder):
+    from icm3d_cli.pipeline.models import open_model
+
+    model = open_model(model_folder)
+    for bad in (dict(score_threshold=1.5), dict(min_points=0), dict(scale=0.0), dict(block_size=-1.0),
+                dict(nms_iou=-0.1)):
+        with pytest.raises(UsageError):
+            SegmentOptions(**bad)
+    with pytest.raises(UsageError, match="stride"):
+        SegmentOptions(block_size=1.0, stride=2.0).block_config(model)
+    settings = SegmentOptions(block_size=2.0, score_threshold=0.5).resolved(model)
+    assert settings["block_size"] == 2.0 and settings["stride"] == 0.5 and settings["voxel_size"] == 0.04
+    assert settings["score_threshold"] == 0.5 and settings["nms_iou"] == model.config.nms_iou
+    assert settings["points_per_block"] == model.config.points_per_block
+
+
+def test_bf16_precision_runs_and_labels_every_point(model_folder):
+    from icm3d_cli.pipeline.models import open_model
+
+    model = open_model(model_folder, precision="bf16")
+    scan, _, _ = box_room(seed=7, encode=False)
+    seg, _ = segment_scan(scan, model)
+    assert (seg.instance > 0).all() and seg.score.dtype == np.float32
+    assert SegmentOptions().resolved(model)["precision"] == "bf16"
