@@ -29,9 +29,9 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/icm3d info examples/room.ply
-	$(BIN)/icm3d convert --overwrite examples/room.ply $(OUT)/room.pcd
-	$(BIN)/icm3d info $(OUT)/room.pcd
-	@$(BIN)/icm3d segment examples/room.ply || echo "(segment: the ICM-3D model is pending; the I/O path above is what works today)"
+	$(BIN)/icm3d segment examples/room.ply -o $(OUT) --overwrite --preview
+	$(BIN)/icm3d evaluate $(OUT) --gt examples --exclude-classes wall,floor,ceiling
+	@echo "outputs: $(OUT)/room.icm3d.ply, room.icm3d.json, room.icm3d.png"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
