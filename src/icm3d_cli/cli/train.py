@@ -30,6 +30,11 @@ def train(
     uninterrupted run would. Runs under torchrun for data-parallel training (rank 0 writes).
     """
     with report_errors():
+        import signal
+
+        # A run started in the background (nohup ... &) inherits an ignored SIGINT; restore the
+        # default so `kill -INT` saves checkpoints/last like Ctrl-C does.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         from icm3d_cli.cli.console import configure_torch
         from icm3d_cli.config import resolve_config
         from icm3d_cli.errors import UsageError
