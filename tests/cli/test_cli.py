@@ -36,21 +36,6 @@ def test_help_names_options_and_exit_codes(command):
     assert "--" in result.stdout  # options are listed
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["evaluate", "--model", "m", "--data", "synthetic:indoor"],
-    ],
-)
-def test_unbuilt_commands_say_so_and_exit_2(args, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    result = run(*args)
-    assert result.exit_code == 2
-    assert "not built yet" in result.stderr
-    assert result.stdout == ""
-    assert list(tmp_path.iterdir()) == []
-
-
 def test_bad_global_options_exit_2():
     assert run("--device", "gpu", "info", "x.ply").exit_code == 2
     assert run("--threads", "0", "info", "x.ply").exit_code == 2

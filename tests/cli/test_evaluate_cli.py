@@ -122,3 +122,25 @@ def test_pair_files_duplicate_key(tmp_path):
 
     with pytest.raises(InputError, match="two ground-truth files"):
         pair_files([tmp_path / "pred"], [tmp_path / "gt"])
+
+
+def test_model_and_data_go_together(dataset):
+    result = runner.invoke(app, ["evaluate", "--model", "indoor-synthetic"])
+    assert result.exit_code == 2 and "--model and --data" in result.stderr
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--model", "x", "--data", "synthetic:indoor:1"])
+    assert result.exit_code == 2
+
+
+@pytest.mark.slow
+def test_evaluate_model_on_a_synthetic_room():
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[2] / "models" / "indoor-synthetic"
+    if not model.is_dir():
+        pytest.skip(f"the shipped model {model} is not there")
+    result = runner.invoke(app, ["--threads", "1", "evaluate", "--model", str(model), "--data", "synthetic:indoor:1", "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads(result.stdout)
+    assert metrics["data"]["scans"] == ["synthetic-indoor-9000-00000"]
+    assert metrics["data"]["excluded"] == ["wall", "floor", "ceiling"]
+    assert metrics["class_agnostic"]["AP50"] > 0.1  # the shipped model finds objects (0.28 measured)

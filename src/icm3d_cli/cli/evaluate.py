@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from icm3d_cli.cli.console import info, not_built, report_errors, stdout
+from icm3d_cli.cli.console import info, report_errors, stdout
 
 
 def _pct(value: float | None) -> str:
@@ -57,8 +57,10 @@ def evaluate(
     fields: Annotated[str | None, typer.Option("--fields", help="Ground-truth label fields: instance=NAME,semantic=NAME.")] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write every metric (fractions in [0, 1], null where undefined) to this file; '-' prints JSON on stdout instead of tables.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --json file if it exists.")] = False,
-    model: Annotated[str | None, typer.Option("--model", help="Segment --data with this model, then evaluate (not built yet).")] = None,
-    data: Annotated[str | None, typer.Option("--data", help="Dataset spec to segment and evaluate with --model (not built yet).")] = None,
+    model: Annotated[str | None, typer.Option("--model", help="Segment --data with this model (folder or shipped name), then evaluate.")] = None,
+    data: Annotated[str | None, typer.Option("--data", help="Dataset spec for --model: synthetic:indoor[:N], scannet:PATH, s3dis:PATH, folder:PATH.")] = None,
+    split: Annotated[str, typer.Option("--split", help="With --data: all scans, or the train/val side of the default room split.")] = "all",
+    synthetic_seed: Annotated[int, typer.Option("--synthetic-seed", help="With synthetic --data: which generated scans (training uses 0 and 1).")] = 9000,
 ) -> None:
     """Score predicted instances against ground truth, as the benchmarks compute it.
 
@@ -67,9 +69,24 @@ def evaluate(
     coverage for class-free methods. Tables in percent on stdout.
     """
     with report_errors():
-        if model or data:
-            not_built("evaluate --model/--data", "needs segment")
         from icm3d_cli.errors import UsageError
+
+        if model or data:
+            if not (model and data) or predictions or gt:
+                raise UsageError("--model and --data go together, without prediction files or --gt")
+            if json_out is not None and str(json_out) != "-":
+                from icm3d_cli.io.atomic import check_writable
+
+                check_writable(json_out, overwrite)
+            from icm3d_cli.cli.console import settings
+            from icm3d_cli.pipeline.evaluate import evaluate_model
+            from icm3d_cli.pipeline.models import open_model
+
+            loaded = open_model(model, device=settings.device)
+            result = evaluate_model(loaded, data, split, synthetic_seed,
+                                    progress=lambda k, n, name: info(f"[{k}/{n}] {name}"))
+            _output(result, json_out, overwrite)
+            return
 
         if not predictions or not gt:
             raise UsageError("give prediction files and --gt ground-truth files")
@@ -85,13 +102,17 @@ def evaluate(
         excluded = [c.strip() for c in exclude_classes.split(",") if c.strip()]
         info(f"evaluating {len(pairs)} scans")
         result = run_metrics(iter_pairs(pairs, fields), names, excluded, min_points)
-        text = json.dumps(result, indent=2)
-        if json_out is not None and str(json_out) == "-":
-            stdout.print(text, markup=False)
-            return
-        present(result)
-        if json_out is not None:
-            from icm3d_cli.io.atomic import write_bytes_atomic
+        _output(result, json_out, overwrite)
 
-            write_bytes_atomic(json_out, (text + "\n").encode(), overwrite)
-            info(f"wrote {json_out}")
+
+def _output(result: dict[str, Any], json_out: Path | None, overwrite: bool) -> None:
+    text = json.dumps(result, indent=2)
+    if json_out is not None and str(json_out) == "-":
+        stdout.print(text, markup=False)
+        return
+    present(result)
+    if json_out is not None:
+        from icm3d_cli.io.atomic import write_bytes_atomic
+
+        write_bytes_atomic(json_out, (text + "\n").encode(), overwrite)
+        info(f"wrote {json_out}")

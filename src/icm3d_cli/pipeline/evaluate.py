@@ -141,3 +141,55 @@ def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None
 def iter_pairs(pairs: Sequence[tuple[Path, Path]], gt_fields: str | None = None) -> Iterator:
     for pred, gt in pairs:
         yield load_pair(pred, gt, gt_fields)
+
+
+def class_lut(model_classes: list[str], target: list[str], mapping: dict | None = None):
+    """Model class index -> dataset class index (-1 where there is no counterpart), plus a last
+    entry so that -1 maps to -1. Without ``mapping``, classes match by name."""
+    import numpy as np
+
+    lut = np.full(len(model_classes) + 1, -1, np.int64)
+    for i, name in enumerate(model_classes):
+        dest = mapping.get(name) if mapping is not None else name
+        if dest in target:
+            lut[i] = target.index(dest)
+    return lut
+
+
+def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9000, rooms: list[str] | None = None,
+                   mapping: dict | None = None, progress=None) -> dict:
+    """Segment every scan of a dataset with ``model`` and score it (the evaluate output, plus
+    ``model`` and ``data`` entries). ``split``: all scans, or the train/val side of the default
+    room split (``data.val_fraction`` 0.15, seed 0, as ``icm3d train`` makes it without --val).
+    The dataset's stuff classes (wall, floor, ...) are excluded from the instance metrics."""
+    from icm3d_cli.config import DataConfig, RunConfig
+    from icm3d_cli.data.datasets import open_dataset, split_by_room
+    from icm3d_cli.metrics import EvalScan, evaluate
+    from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+
+    if split not in ("all", "train", "val"):
+        raise UsageError(f"--split must be all, train or val, got {split!r}")
+    data = open_dataset(spec, seed=synthetic_seed)
+    if split != "all":
+        train, val = split_by_room(data, DataConfig().val_fraction, RunConfig().seed)
+        data = val if split == "val" else train
+    scenes = data.scenes
+    if rooms:
+        scenes = tuple(s for s in scenes if any(s.room == r or s.room.startswith(r) for r in rooms))
+    if not scenes:
+        raise UsageError(f"--data {spec}: no scans to evaluate")
+    target = list(data.class_names)
+    lut = class_lut(model.class_names, target, mapping)
+    evals, names = [], []
+    for k, ref in enumerate(scenes):
+        scan = ref.load()
+        seg, _ = segment_scan(scan, model, SegmentOptions())
+        evals.append(EvalScan(scan.instance, scan.semantic, seg.instance, lut[seg.semantic], seg.score, name=ref.name))
+        names.append(ref.name)
+        if progress:
+            progress(k + 1, len(scenes), ref.name)
+    exclude = [c for c in target if c in data.stuff]
+    result = evaluate(evals, target, exclude)
+    result["model"] = {"name": model.name, "sha256": model.sha256}
+    result["data"] = {"spec": spec, "split": split, "synthetic_seed": synthetic_seed, "scans": names, "excluded": exclude}
+    return result
