@@ -144,3 +144,11 @@ def test_evaluate_model_on_a_synthetic_room():
     assert metrics["data"]["scans"] == ["synthetic-indoor-9000-00000"]
     assert metrics["data"]["excluded"] == ["wall", "floor", "ceiling"]
     assert metrics["class_agnostic"]["AP50"] > 0.1  # the shipped model finds objects (0.28 measured)
+
+
+def test_class_list_in_the_ground_truth_folder_is_not_a_scan(dataset):
+    (dataset / "gt" / "classes.txt").write_text("chair\ntable\nsofa\n")
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"),
+                                 "--classes", str(dataset / "gt" / "classes.txt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["num_scans"] == 2

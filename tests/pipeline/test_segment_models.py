@@ -130,9 +130,11 @@ def test_open_model_by_path_and_by_name_on_the_models_path(model_folder, monkeyp
 
 
 def test_missing_default_model_names_the_folder(monkeypatch, tmp_path):
+    import icm3d_cli.pipeline.models as models
     from icm3d_cli.pipeline.models import DEFAULT_MODEL, resolve_model
 
     monkeypatch.setenv("ICM3D_MODELS", str(tmp_path))
+    monkeypatch.setattr(models, "shipped_models_dir", lambda: tmp_path / "no-shipped-models")
     with pytest.raises(ModelError, match="model folder 'indoor-synthetic' is missing") as err:
         resolve_model(DEFAULT_MODEL)
     assert err.value.exit_code == 4 and "-m MODEL_FOLDER" in str(err.value)

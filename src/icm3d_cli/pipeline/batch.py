@@ -10,6 +10,7 @@ from icm3d_cli.errors import InputError
 from icm3d_cli.io import is_point_cloud
 
 OUTPUT_MARKER = ".icm3d."
+CLASS_LIST_NAME = "classes.txt"  # a folder's class list (data.folder), not a point cloud
 
 
 def is_own_output(path: Path) -> bool:
@@ -19,8 +20,8 @@ def is_own_output(path: Path) -> bool:
 
 def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False) -> list[Path]:
     """Files as given (any suffix: the reader judges them), folders expanded to the point-cloud
-    files they hold (sorted; subfolders with ``recursive``; icm3d outputs and hidden files
-    skipped), globs expanded. A name that matches nothing raises :class:`InputError`."""
+    files they hold (sorted; subfolders with ``recursive``; icm3d outputs, hidden files and
+    ``classes.txt`` skipped), globs expanded. A name that matches nothing raises :class:`InputError`."""
     found: list[Path] = []
     for item in inputs:
         text = str(item)
@@ -37,6 +38,7 @@ def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False) -> list
                 found.extend(
                     p for p in sorted(path.glob(pattern))
                     if p.is_file() and is_point_cloud(p) and not is_own_output(p) and not p.name.startswith(".")
+                    and p.name != CLASS_LIST_NAME
                 )
             else:
                 found.append(path)
