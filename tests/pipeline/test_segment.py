@@ -15,15 +15,7 @@ from icm3d_cli.scan import Scan
 from tests.pipeline.test_segment_models import box_room, model_folder, oracle_model  # noqa: F401 (fixture)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a busy 2-core machine more threads only spin."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

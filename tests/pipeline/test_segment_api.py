@@ -10,14 +10,7 @@ from icm3d_cli.errors import InputError, ModelError, UsageError
 from tests.pipeline.test_segment_models import box_room, model_folder, oracle_model  # noqa: F401 (fixture)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_segment_arrays_with_a_loaded_model(tmp_path):
