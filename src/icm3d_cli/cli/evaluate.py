@@ -50,7 +50,7 @@ def present(result: dict[str, Any]) -> None:
 
 def evaluate(
     predictions: Annotated[list[Path] | None, typer.Argument(help="Predicted labelled clouds: files, or folders of X.icm3d.* outputs.", show_default=False)] = None,
-    gt: Annotated[list[Path] | None, typer.Option("--gt", help="Ground-truth labelled clouds (files or folders); X.icm3d.ply pairs with X.<ext>.")] = None,
+    gt: Annotated[list[Path] | None, typer.Option("--gt", help="Ground-truth labelled clouds (files or folders); X.icm3d.ply pairs with X.ply (any format).")] = None,
     classes: Annotated[Path | None, typer.Option("--classes", help="Class list: one name per line, line index = class id (default: from the predictions' JSON summaries).")] = None,
     exclude_classes: Annotated[str, typer.Option("--exclude-classes", help="Comma-separated classes that are not instances (e.g. wall,floor): void for every instance metric.")] = "",
     min_points: Annotated[int, typer.Option("--min-points", help="ScanNet AP ignores GT instances and predictions with fewer points.")] = 100,

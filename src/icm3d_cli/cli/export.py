@@ -47,8 +47,9 @@ def export(
 ) -> None:
     """Export labelled clouds for the next tool, or a model's network to ONNX/TorchScript.
 
-    icm3d export LABELLED... --to FORMAT [-o OUT_DIR]
-    icm3d export --model MODEL --to onnx|torchscript -o FILE
+    Clouds: `icm3d export LABELLED... --to FORMAT [-o OUT_DIR]`
+
+    Network: `icm3d export --model MODEL --to onnx|torchscript -o FILE`
 
     The network export takes the features and the neighbourhood index tensors as inputs (compute
     them with icm3d_cli.model.neighbours) and checks itself against the eager model on a sample

@@ -20,7 +20,7 @@ def synth(
     ascii: Annotated[bool, typer.Option("--ascii", help="Write ASCII PLY.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing files.")] = False,
 ) -> None:
-    """Write labelled synthetic scans: OUT/<kind>-s<seed>-<index>.ply and OUT/classes.txt.
+    """Write labelled synthetic scans: OUT/KIND-sSEED-INDEX.ply and OUT/classes.txt.
 
     Each PLY holds x, y, z, red, green, blue and the ground-truth labels instance (int32, 0 = none)
     and semantic (int32, index into classes.txt), as `icm3d train --data folder:OUT` and
