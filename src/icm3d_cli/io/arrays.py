@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from icm3d_cli.errors import InputError
-from icm3d_cli.io.fields import FieldMap, column_name, scan_from_columns
+from icm3d_cli.io.fields import FieldMap, scan_from_columns, unnamed_columns
 from icm3d_cli.scan import Scan
 
 XYZ_KEYS = ("xyz", "coord", "coords", "points", "positions")
@@ -37,14 +37,7 @@ def read_npy(path: Path, fields: FieldMap | None = None) -> Scan:
         raise InputError(f"expected an (N, 3+) array, got shape {array.shape}", path)
     if array.dtype.names or not np.issubdtype(array.dtype, np.number):
         raise InputError(f"expected a plain numeric array, got {array.dtype}", path)
-    columns = {"x": array[:, 0], "y": array[:, 1], "z": array[:, 2]}
-    start = 3
-    if array.shape[1] >= 6:
-        columns.update(red=array[:, 3], green=array[:, 4], blue=array[:, 5])
-        start = 6
-    for j in range(start, array.shape[1]):
-        columns[column_name(j)] = array[:, j]
-    return scan_from_columns(columns, path, fields)
+    return scan_from_columns(unnamed_columns(array), path, fields)
 
 
 def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:

@@ -72,6 +72,19 @@ def column_name(index: int) -> str:
     return f"c{index}"
 
 
+def unnamed_columns(table: np.ndarray) -> dict[str, np.ndarray]:
+    """Columns of an ``(N, k >= 3)`` table without names: x, y, z; red, green, blue when
+    ``k >= 6``; then ``c6``, ``c7``, ... (name labels among them with ``--fields``)."""
+    columns = {"x": table[:, 0], "y": table[:, 1], "z": table[:, 2]}
+    start = 3
+    if table.shape[1] >= 6:
+        columns.update(red=table[:, 3], green=table[:, 4], blue=table[:, 5])
+        start = 6
+    for j in range(start, table.shape[1]):
+        columns[column_name(j)] = table[:, j]
+    return columns
+
+
 def _find(columns: Mapping[str, np.ndarray], names: tuple[str, ...]) -> str | None:
     lower = {k.lower(): k for k in columns}
     for name in names:

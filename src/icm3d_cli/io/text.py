@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from icm3d_cli.errors import InputError
-from icm3d_cli.io.fields import FieldMap, column_name, scan_from_columns
+from icm3d_cli.io.fields import FieldMap, scan_from_columns, unnamed_columns
 from icm3d_cli.scan import Scan
 
 
@@ -62,11 +62,4 @@ def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
         return scan_from_columns(columns, path, fields, xyz_names=("x", "y", "z"))
     if table.shape[1] < 3:
         raise InputError(f"expected at least 3 columns (x y z), got {table.shape[1]}", path)
-    columns = {"x": table[:, 0], "y": table[:, 1], "z": table[:, 2]}
-    start = 3
-    if table.shape[1] >= 6:
-        columns.update(red=table[:, 3], green=table[:, 4], blue=table[:, 5])
-        start = 6
-    for j in range(start, table.shape[1]):
-        columns[column_name(j)] = table[:, j]
-    return scan_from_columns(columns, path, fields)
+    return scan_from_columns(unnamed_columns(table), path, fields)

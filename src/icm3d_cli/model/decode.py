@@ -18,7 +18,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -40,9 +40,8 @@ class DecodeSettings:
 
     @classmethod
     def from_config(cls, config: ModelConfig, **overrides) -> DecodeSettings:
-        values = dict(score_threshold=config.score_threshold, mask_threshold=config.mask_threshold,
-                      min_points=config.min_points, nms_iou=config.nms_iou, nms=config.nms,
-                      max_candidates=config.max_candidates, candidates=config.candidates)
+        """The model's decoding defaults (every field ModelConfig shares by name), then ``overrides``."""
+        values = {f.name: getattr(config, f.name) for f in fields(cls) if hasattr(config, f.name)}
         values.update(overrides)
         return cls(**values)
 
