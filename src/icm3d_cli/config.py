@@ -66,7 +66,11 @@ class ValidationConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """``init_from``: a model folder or shipped model name whose matching weights start the run
+    (see ``pipeline.init_weights``); empty = fresh weights from ``seed``."""
+
     seed: int = 0
+    init_from: str = ""
     log_every: int = 10
     workers: int = 1
 

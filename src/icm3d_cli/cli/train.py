@@ -21,6 +21,7 @@ def train(
     steps: Annotated[int | None, typer.Option("--steps", help="Total optimisation steps (optim.steps).")] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Total steps as epochs: one epoch = one block per training scan.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of weights, block sampling and splits (run.seed).")] = None,
+    init: Annotated[str | None, typer.Option("--init", help="Start from the weights of this model folder or shipped model (run.init_from); classes are matched by name.")] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes (run.workers; 0 = in the main process).")] = None,
 ) -> None:
     """Train an ICM-3D model on labelled scans.
@@ -50,6 +51,8 @@ def train(
             sets.append(f"optim.steps={steps}")
         if seed is not None:
             sets.append(f"run.seed={seed}")
+        if init is not None:
+            sets.append(f'run.init_from="{init}"')
         if workers is not None:
             sets.append(f"run.workers={workers}")
         if resume and config is None and not overrides and (out / "config.toml").exists():
