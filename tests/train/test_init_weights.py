@@ -1,4 +1,5 @@
-"""Fine-tuning start: tensors copied by name and shape, the semantic classifier row by class name."""
+"""Fine-tuning start (tensors copied by name and shape, classifier rows by class name), and the
+embed baseline through the training and segment pipelines."""
 
 from __future__ import annotations
 
@@ -54,3 +55,24 @@ def test_train_init_from_copies_weights_and_bad_folder_exit_4(tmp_path):
     bad = runner.invoke(app, ["--quiet", "train", *tiny, "-o", str(tmp_path / "c"), "--steps", "1",
                               "--init", str(tmp_path / "nothing")])
     assert bad.exit_code == 4 and "nothing" in bad.stderr
+
+
+def test_embed_baseline_trains_validates_and_segments(tmp_path):
+    import json
+    from pathlib import Path
+
+    from icm3d_cli.config import resolve_config
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.segment import segment_scan
+    from icm3d_cli.pipeline.train import train
+
+    cfg = resolve_config(Path("configs/tiny-test.toml"), ['model.paradigm="embed"', "optim.steps=3"])
+    train(cfg, tmp_path / "run", log=lambda _: None)
+    model = open_model(tmp_path / "run" / "checkpoints" / "last")
+    assert model.config.paradigm == "embed" and model.network.score is None
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if r["kind"] == "val"] == [3]
+    scan = generate_scan("indoor", seed=5, num_points=20000)
+    seg, _ = segment_scan(scan, model)
+    assert len(seg.instance) == 20000 and seg.instance.max() >= 1

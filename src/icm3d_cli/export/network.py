@@ -122,6 +122,8 @@ def export_network(model: Model, to: str, path: Path, tolerance: float = 1e-4, o
         raise UsageError(f"--tolerance must be positive, got {tolerance}")
     if model.device.type != "cpu":
         raise UsageError("export the network from a CPU model (--device cpu)")
+    if model.config.paradigm == "embed":
+        raise UsageError("the embed baseline is not exported (its mean-shift grouping runs outside the network)")
     check_writable(path, overwrite)
     flat, levels = _flat_module(model)
     example = sample_inputs(model, seed=0)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 BACKBONE_NAMES = ("pointnet2", "pointnet")
-PARADIGMS = ("project", "flatten")
+PARADIGMS = ("project", "flatten", "embed")  # embed: the ASIS-style baseline (see model.cluster)
 NMS_KINDS = ("greedy", "matrix")
 
 # The feature columns, in order, as data.blocks.BlockConfig.feature_names names them: block-local
@@ -118,6 +118,11 @@ class ModelConfig:
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
     semantic_widths: tuple[int, ...] = (64,)
+    # embed paradigm (baseline, not ICM-3D): per-point embedding of embed_dim channels, trained
+    # with the discriminative loss and grouped by mean-shift of this bandwidth
+    embed_widths: tuple[int, ...] = (64,)
+    embed_dim: int = 5
+    bandwidth: float = 0.6
     cube_neighbours: int = 32
     score_cube_coords: bool = True
     # targets
@@ -146,14 +151,16 @@ class ModelConfig:
         if self.nms not in NMS_KINDS:
             raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",
-                     "min_points", "max_candidates"):
+                     "min_points", "max_candidates", "embed_dim"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be at least 1, got {getattr(self, name)}")
         if len(self.feature_names) != self.in_channels:
             raise ConfigError(f"feature_names: {len(self.feature_names)} names for in_channels={self.in_channels}")
         if len(self.class_names) != self.num_classes:
             raise ConfigError(f"class_names: {len(self.class_names)} names for num_classes={self.num_classes}")
-        for name in ("project_widths", "flatten_widths", "score_widths", "semantic_widths"):
+        if self.bandwidth <= 0:
+            raise ConfigError(f"bandwidth: must be positive, got {self.bandwidth}")
+        for name in ("project_widths", "flatten_widths", "score_widths", "semantic_widths", "embed_widths"):
             if any(w < 1 for w in getattr(self, name)):
                 raise ConfigError(f"{name}: widths must be positive")
         if not self.project_widths or not self.flatten_widths or not self.score_widths:

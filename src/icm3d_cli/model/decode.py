@@ -14,6 +14,11 @@
 6. Each point goes to the kept instance whose soft mask is highest at it (among the binary masks
    that hold it); instances left with fewer than ``min_points`` points are dropped.
 7. Class: the most frequent predicted class among the instance's points.
+
+The embed baseline (``Predictions.embed``, not ICM-3D) is decoded instead by mean-shift of the
+embeddings (:mod:`.cluster`, radius ``bandwidth``): each cluster of at least ``min_points``
+points is an instance, scored by the mean semantic confidence (top class probability) of its
+points, since that paradigm has no score of its own; clusters are disjoint, so no NMS.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class DecodeSettings:
     max_candidates: int = 500
     matrix_keep: float = 0.1
     candidates: str = "score"
+    bandwidth: float = 0.6
 
     @classmethod
     def from_config(cls, config: ModelConfig, **overrides) -> DecodeSettings:
@@ -49,7 +55,7 @@ class DecodeSettings:
 @dataclass
 class BlockInstance:
     """One instance of a block: ``points`` (sorted int64 indices into the block), class, score, and
-    the flat index of the cube it came from."""
+    the flat index of the cube it came from (-1 for the embed baseline)."""
 
     points: np.ndarray
     class_id: int
@@ -133,7 +139,27 @@ def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | N
         return _decode(pred, settings, num_cubes)
 
 
+def decode_embed(pred: Predictions, settings: DecodeSettings) -> list[BlockInstance]:
+    """Instances of one block of the embed baseline (mean-shift of ``pred.embed (N, E)``), best first."""
+    from .cluster import mean_shift
+
+    labels, _ = mean_shift(pred.embed.float().numpy(), settings.bandwidth)
+    sem = pred.sem_prob.float().numpy()
+    sem_class, confidence = sem.argmax(axis=1), sem.max(axis=1)
+    out = []
+    for k in np.unique(labels):
+        pts = np.flatnonzero(labels == k)
+        if len(pts) < settings.min_points:
+            continue
+        class_id = int(np.bincount(sem_class[pts], minlength=sem.shape[1]).argmax())
+        out.append(BlockInstance(points=pts.astype(np.int64), class_id=class_id, score=float(confidence[pts].mean()), cube=-1))
+    out.sort(key=lambda inst: -inst.score)
+    return out
+
+
 def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) -> list[BlockInstance]:
+    if pred.embed is not None:
+        return decode_embed(pred, settings)
     if num_cubes is None:
         num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
     if settings.candidates == "votes":

@@ -10,6 +10,7 @@
   proposes few cubes and BCE starts near its optimum for the many empty cubes. The first layer is applied per point *before* pooling (a mean commutes with an
   affine map), so the pooling runs on its narrower output.
 - :class:`SemanticHead`: MLP -> ``(B, N, num_classes)``.
+- :class:`EmbedHead` (the embed-and-cluster baseline, not ICM-3D): MLP -> ``(B, N, embed_dim)``.
 """
 
 from __future__ import annotations
@@ -93,7 +94,20 @@ class SemanticHead(nn.Module):
         return run(self.layers, feats)
 
 
+class EmbedHead(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], dim: int) -> None:
+        super().__init__()
+        self.layers = mlp(in_channels, widths)
+        self.layers.append(LinearBN(widths[-1] if widths else in_channels, dim, bn=False, relu=False))
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        return run(self.layers, feats)
+
+
 def build_category_head(config: ModelConfig) -> nn.Module:
+    """The instance head of the paradigm: project, flatten, or the embedding of the baseline."""
+    if config.paradigm == "embed":
+        return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes)

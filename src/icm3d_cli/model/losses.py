@@ -8,6 +8,11 @@
 - ``L_score``: binary cross-entropy (from logits) over all ``Ns^3`` cubes, mean over the batch;
   ``score_pos_weight`` can up-weight the few positive cubes (default 1, the paper's plain BCE).
 - ``L_sem``: softmax cross-entropy over points, label -1 ignored.
+- The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
+  ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
+  ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
+  ``L_dist = mean_{a != b} [2 delta_d - ||mu_a - mu_b||]_+^2``, ``L_reg = mean_k ||mu_k||``,
+  ``L = L_var + L_dist + embed_reg L_reg`` over the labelled points of each block.
 
 Everything is computed in float32 whatever the precision of the outputs.
 """
@@ -31,6 +36,10 @@ class LossWeights:
     category: float = 1.0
     semantic: float = 1.0
     score_pos_weight: float = 1.0
+    # embed baseline: margins of the discriminative loss (ASIS: 0.5 and 1.5) and its regulariser
+    delta_v: float = 0.5
+    delta_d: float = 1.5
+    embed_reg: float = 0.001
 
 
 def dice_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = DICE_EPS) -> torch.Tensor:
@@ -42,7 +51,32 @@ def dice_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = DICE_EPS) -
     return (1.0 - 2.0 * inter / denom).mean()
 
 
-def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets) -> torch.Tensor:
+def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor, delta_v: float, delta_d: float,
+                        reg: float) -> torch.Tensor:
+    """Discriminative loss of one block: ``embed (N, E)``, ``instance (N,)`` (0 = none, ignored)."""
+    labelled = instance > 0
+    if not bool(labelled.any()):
+        return embed.sum() * 0.0
+    e = embed[labelled].float()
+    _, inverse = torch.unique(instance[labelled], return_inverse=True)
+    k = int(inverse.max()) + 1
+    counts = torch.bincount(inverse, minlength=k).float()
+    mu = torch.zeros(k, e.shape[1], dtype=e.dtype, device=e.device).index_add_(0, inverse, e) / counts[:, None]
+    pull = (torch.linalg.vector_norm(e - mu[inverse], dim=1) - delta_v).clamp(min=0) ** 2
+    var = (torch.zeros(k, dtype=e.dtype, device=e.device).index_add_(0, inverse, pull) / counts).mean()
+    if k > 1:
+        d = torch.linalg.vector_norm(mu[:, None, :] - mu[None, :, :], dim=-1)
+        off = ~torch.eye(k, dtype=torch.bool, device=e.device)
+        dist = ((2 * delta_d - d[off]).clamp(min=0) ** 2).mean()
+    else:
+        dist = e.sum() * 0.0
+    return var + dist + reg * torch.linalg.vector_norm(mu, dim=1).mean()
+
+
+def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets,
+                        weights: LossWeights = LossWeights()) -> torch.Tensor:
+    if outputs.embed is not None:
+        return discriminative_loss(outputs.embed[b], target.instance, weights.delta_v, weights.delta_d, weights.embed_reg)
     if outputs.proj_logits is not None:
         prob = torch.sigmoid(outputs.proj_logits[b].float())  # (N, 3, Ns)
         total = prob.sum() * 0.0
@@ -61,15 +95,18 @@ def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights
 
     ``targets[b]`` belongs to block ``b`` of ``outputs``; targets must be on the outputs' device.
     """
-    batch = outputs.score_logits.shape[0]
+    batch = outputs.batch_size
     if len(targets) != batch:
         raise ValueError(f"{len(targets)} targets for a batch of {batch}")
-    category = torch.stack([category_loss_block(outputs, b, t) for b, t in enumerate(targets)]).mean()
-    score_target = torch.stack([t.score for t in targets])
-    pos_weight = None
-    if weights.score_pos_weight != 1.0:
-        pos_weight = torch.tensor(weights.score_pos_weight, device=score_target.device)
-    score = F.binary_cross_entropy_with_logits(outputs.score_logits.float(), score_target, pos_weight=pos_weight)
+    category = torch.stack([category_loss_block(outputs, b, t, weights) for b, t in enumerate(targets)]).mean()
+    if outputs.score_logits is None:  # the embed baseline
+        score = outputs.sem_logits.sum() * 0.0
+    else:
+        score_target = torch.stack([t.score for t in targets])
+        pos_weight = None
+        if weights.score_pos_weight != 1.0:
+            pos_weight = torch.tensor(weights.score_pos_weight, device=score_target.device)
+        score = F.binary_cross_entropy_with_logits(outputs.score_logits.float(), score_target, pos_weight=pos_weight)
     sem_target = torch.stack([t.semantic for t in targets]).reshape(-1)
     logits = outputs.sem_logits.float().reshape(sem_target.shape[0], -1)
     if bool((sem_target >= 0).any()):

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
@@ -24,36 +24,43 @@ PRECISIONS = ("fp32", "bf16")
 class NetworkOutputs:
     """Logits of a batch of ``B`` blocks of ``N`` points.
 
+    - ``sem_logits (B, N, num_classes)``.
+    - ``score_logits (B, Ns^3)``: cube scores, flat cube order (``None`` for the embed baseline).
     - ``proj_logits (B, N, 3, Ns)`` (project paradigm, else ``None``): axis ``0/1/2`` = x/y/z.
     - ``flat_logits (B, N, Ns^3)`` (flatten paradigm, else ``None``): column ``a*Ns^2 + b*Ns + c``.
-    - ``score_logits (B, Ns^3)``: cube scores, flat cube order.
-    - ``sem_logits (B, N, num_classes)``.
+    - ``embed (B, N, embed_dim)`` (embed baseline, else ``None``): per-point embeddings.
     """
 
-    score_logits: torch.Tensor
     sem_logits: torch.Tensor
+    score_logits: torch.Tensor | None = None
     proj_logits: torch.Tensor | None = None
     flat_logits: torch.Tensor | None = None
+    embed: torch.Tensor | None = None
+
+    @property
+    def batch_size(self) -> int:
+        return self.sem_logits.shape[0]
 
 
 @dataclass
 class Predictions:
     """Probabilities (float32), same layouts as :class:`NetworkOutputs`: ``proj``/``flat`` sigmoid,
-    ``cube_score`` sigmoid, ``sem_prob`` softmax over classes."""
+    ``cube_score`` sigmoid, ``sem_prob`` softmax over classes, ``embed`` as it came."""
 
-    cube_score: torch.Tensor
     sem_prob: torch.Tensor
+    cube_score: torch.Tensor | None = None
     proj: torch.Tensor | None = None
     flat: torch.Tensor | None = None
+    embed: torch.Tensor | None = None
 
     def select(self, i: int) -> Predictions:
         """Block ``i`` without the batch axis (what :func:`.decode.decode_block` takes)."""
-        return Predictions(
-            cube_score=self.cube_score[i],
-            sem_prob=self.sem_prob[i],
-            proj=None if self.proj is None else self.proj[i],
-            flat=None if self.flat is None else self.flat[i],
-        )
+        return self.map(lambda t: t[i])
+
+    def map(self, fn) -> Predictions:
+        """The same predictions with ``fn`` applied to every tensor present."""
+        return Predictions(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
+                              for f in fields(self)})
 
 
 class ICM3DNetwork(nn.Module):
@@ -65,18 +72,27 @@ class ICM3DNetwork(nn.Module):
         self.backbone = build_backbone(config)
         channels = config.feature_channels
         self.category = build_category_head(config)
-        self.score = CubeScoreHead(channels, config.score_widths, config.num_cubes, config.score_cube_coords)
+        # the embed baseline has no cubes, hence no cube score head
+        self.score = None if config.paradigm == "embed" else CubeScoreHead(
+            channels, config.score_widths, config.num_cubes, config.score_cube_coords)
         self.semantic = SemanticHead(channels, config.semantic_widths, config.num_classes)
 
     def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
         feats = self.backbone(features, nb)
-        category = self.category(feats)
-        return NetworkOutputs(
-            score_logits=self.score(feats, nb.cube_idx),
-            sem_logits=self.semantic(feats),
-            proj_logits=category if self.paradigm == "project" else None,
-            flat_logits=category if self.paradigm == "flatten" else None,
-        )
+        return outputs_of(self.paradigm, self.category(feats), self.semantic(feats),
+                          None if self.score is None else self.score(feats, nb.cube_idx))
+
+
+def outputs_of(paradigm: str, category: torch.Tensor, sem_logits: torch.Tensor,
+               score_logits: torch.Tensor | None) -> NetworkOutputs:
+    """The heads' tensors under the names of their paradigm."""
+    return NetworkOutputs(
+        sem_logits=sem_logits,
+        score_logits=score_logits,
+        proj_logits=category if paradigm == "project" else None,
+        flat_logits=category if paradigm == "flatten" else None,
+        embed=category if paradigm == "embed" else None,
+    )
 
 
 def build_network(config: ModelConfig) -> ICM3DNetwork:
@@ -85,11 +101,13 @@ def build_network(config: ModelConfig) -> ICM3DNetwork:
 
 def predict(outputs: NetworkOutputs) -> Predictions:
     """Probabilities from logits (always float32)."""
+    sigmoid = lambda t: None if t is None else torch.sigmoid(t.float())  # noqa: E731
     return Predictions(
-        cube_score=torch.sigmoid(outputs.score_logits.float()),
         sem_prob=torch.softmax(outputs.sem_logits.float(), dim=-1),
-        proj=None if outputs.proj_logits is None else torch.sigmoid(outputs.proj_logits.float()),
-        flat=None if outputs.flat_logits is None else torch.sigmoid(outputs.flat_logits.float()),
+        cube_score=sigmoid(outputs.score_logits),
+        proj=sigmoid(outputs.proj_logits),
+        flat=sigmoid(outputs.flat_logits),
+        embed=None if outputs.embed is None else outputs.embed.float(),
     )
 
 

@@ -15,7 +15,7 @@ from .config import ModelConfig
 from .grid import cube_centres, cube_grid
 from .heads import CubeScoreHead
 from .layers import run
-from .network import ICM3DNetwork, NetworkOutputs
+from .network import ICM3DNetwork, NetworkOutputs, outputs_of
 from .neighbours import Neighbourhoods
 
 
@@ -135,10 +135,5 @@ def backbone_naive(backbone, features, nb: Neighbourhoods) -> torch.Tensor:
 def forward_naive(network: ICM3DNetwork, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
     """The network's forward in textbook form (same parameters, same outputs up to rounding)."""
     feats = backbone_naive(network.backbone, features, nb)
-    category = network.category(feats)
-    return NetworkOutputs(
-        score_logits=score_naive(network.score, feats, nb.cube_idx),
-        sem_logits=network.semantic(feats),
-        proj_logits=category if network.paradigm == "project" else None,
-        flat_logits=category if network.paradigm == "flatten" else None,
-    )
+    score = None if network.score is None else score_naive(network.score, feats, nb.cube_idx)
+    return outputs_of(network.paradigm, network.category(feats), network.semantic(feats), score)

@@ -205,10 +205,7 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
 
 
 def _to_cpu(pred):
-    from icm3d_cli.model.network import Predictions
-
-    move = lambda t: None if t is None else t.float().cpu()  # noqa: E731
-    return Predictions(cube_score=move(pred.cube_score), sem_prob=move(pred.sem_prob), proj=move(pred.proj), flat=move(pred.flat))
+    return pred.map(lambda t: t.float().cpu())
 
 
 def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOptions(),
