@@ -1,0 +1,89 @@
+"""The classical baseline: RANSAC plane removal, then DBSCAN on what is left (no learning).
+
+What a point-cloud user tries first with Open3D: thin the scan to one point per ``voxel_size``,
+take away the large planes (floor, walls, ceiling; each plane found by RANSAC must hold at
+least ``plane_min_fraction`` of the thinned points), cluster the rest with DBSCAN (``eps``,
+``min_points``) and call each cluster of at least ``min_instance_points`` voxels an object.
+Plane points, DBSCAN noise and small clusters get no instance. There is no confidence, so a
+cluster's score is its size relative to the largest (bigger clusters rank first). RANSAC is
+seeded (``seed``), so a run is repeatable. No classes: semantic is -1 everywhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ClassicalSettings:
+    voxel_size: float = 0.02
+    plane_distance: float = 0.03
+    plane_min_fraction: float = 0.05
+    max_planes: int = 8
+    ransac_iterations: int = 1000
+    eps: float = 0.05
+    min_points: int = 10
+    min_instance_points: int = 50
+    seed: int = 0
+
+
+def remove_planes(xyz: np.ndarray, settings: ClassicalSettings) -> np.ndarray:
+    """Boolean mask (N,) of the points on the large planes RANSAC finds one after another."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(settings.seed)
+    on_plane = np.zeros(len(xyz), dtype=bool)
+    need = max(int(settings.plane_min_fraction * len(xyz)), 3)
+    for _ in range(settings.max_planes):
+        rest = np.flatnonzero(~on_plane)
+        if len(rest) < need:
+            break
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[rest].astype(np.float64)))
+        _, inliers = cloud.segment_plane(settings.plane_distance, 3, settings.ransac_iterations)
+        if len(inliers) < need:
+            break
+        on_plane[rest[np.asarray(inliers, dtype=np.int64)]] = True
+    return on_plane
+
+
+def dbscan(xyz: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """Open3D's DBSCAN labels (N,): 0.. per cluster, -1 noise."""
+    import open3d as o3d
+
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+    return np.asarray(cloud.cluster_dbscan(eps, min_points, print_progress=False), dtype=np.int64)
+
+
+def segment_classical(xyz: np.ndarray, settings: ClassicalSettings = ClassicalSettings()) -> tuple[np.ndarray, np.ndarray]:
+    """``(instance (N,) int32, 1..K or 0; score (N,) float32)`` for every point of ``xyz (N, 3)``."""
+    from icm3d_cli.pipeline.segment import voxel_thin
+
+    xyz = np.asarray(xyz, dtype=np.float64)
+    finite = np.isfinite(xyz).all(axis=1)
+    instance = np.zeros(len(xyz), np.int32)
+    score = np.zeros(len(xyz), np.float32)
+    points = np.flatnonzero(finite)
+    if len(points) == 0:
+        return instance, score
+    keep, owner = voxel_thin(xyz[points], settings.voxel_size)
+    thin = xyz[points][keep]
+    rest = np.flatnonzero(~remove_planes(thin, settings))
+    labels = np.full(len(thin), -1, np.int64)
+    labels[rest] = dbscan(thin[rest], settings.eps, settings.min_points)
+    ids, counts = np.unique(labels[labels >= 0], return_counts=True)
+    big = counts >= settings.min_instance_points
+    ids, counts = ids[big], counts[big]
+    order = np.argsort(-counts, kind="stable")  # instance 1 = the largest cluster
+    thin_inst = np.zeros(len(thin), np.int32)
+    thin_score = np.zeros(len(thin), np.float32)
+    for rank, j in enumerate(order, start=1):
+        members = labels == ids[j]
+        thin_inst[members] = rank
+        thin_score[members] = counts[j] / counts[order[0]]
+    instance[points] = thin_inst[owner]
+    score[points] = thin_score[owner]
+    return instance, score
