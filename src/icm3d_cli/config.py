@@ -67,10 +67,12 @@ class ValidationConfig:
 @dataclass(frozen=True)
 class RunConfig:
     """``init_from``: a model folder or shipped model name whose matching weights start the run
-    (see ``pipeline.init_weights``); empty = fresh weights from ``seed``."""
+    (see ``pipeline.init_weights``); empty = fresh weights from ``seed``. ``init_fresh``: tensor
+    name prefixes that keep their fresh weights anyway (``["category."]``: a new instance head)."""
 
     seed: int = 0
     init_from: str = ""
+    init_fresh: tuple[str, ...] = ()
     log_every: int = 10
     workers: int = 1
 

@@ -37,6 +37,8 @@ def test_same_shapes_copied_classifier_rows_by_name_rest_fresh():
     assert report.classes_matched == ("chair", "table")
     assert report.fresh == ("category.w",) and report.copied == 4
     assert torch.equal(target["semantic.layers.1.linear.weight"], state(4, width=6, seed=2)["semantic.layers.1.linear.weight"])  # input untouched
+    kept, report = copy_matching(target, source, ["chair"], ["chair"], fresh_prefixes=("backbone.",))
+    assert torch.equal(kept["backbone.w"], target["backbone.w"]) and "backbone.w" in report.fresh
 
 
 def test_train_init_from_copies_weights_and_bad_folder_exit_4(tmp_path):

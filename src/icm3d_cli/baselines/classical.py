@@ -58,32 +58,53 @@ def dbscan(xyz: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     return np.asarray(cloud.cluster_dbscan(eps, min_points, print_progress=False), dtype=np.int64)
 
 
-def segment_classical(xyz: np.ndarray, settings: ClassicalSettings = ClassicalSettings()) -> tuple[np.ndarray, np.ndarray]:
-    """``(instance (N,) int32, 1..K or 0; score (N,) float32)`` for every point of ``xyz (N, 3)``."""
+@dataclass(frozen=True)
+class PlanesRemoved:
+    """A scan thinned and stripped of its planes: what DBSCAN then clusters (so a parameter sweep
+    over ``eps`` / ``min_points`` runs RANSAC once). ``points``: the finite input points;
+    ``owner[i]``: the voxel of ``points[i]``; ``thin``: one point per voxel; ``on_plane`` per voxel."""
+
+    size: int
+    points: np.ndarray
+    owner: np.ndarray
+    thin: np.ndarray
+    on_plane: np.ndarray
+
+
+def prepare(xyz: np.ndarray, settings: ClassicalSettings = ClassicalSettings()) -> PlanesRemoved:
     from icm3d_cli.pipeline.segment import voxel_thin
 
     xyz = np.asarray(xyz, dtype=np.float64)
-    finite = np.isfinite(xyz).all(axis=1)
-    instance = np.zeros(len(xyz), np.int32)
-    score = np.zeros(len(xyz), np.float32)
-    points = np.flatnonzero(finite)
-    if len(points) == 0:
-        return instance, score
+    points = np.flatnonzero(np.isfinite(xyz).all(axis=1))
     keep, owner = voxel_thin(xyz[points], settings.voxel_size)
     thin = xyz[points][keep]
-    rest = np.flatnonzero(~remove_planes(thin, settings))
-    labels = np.full(len(thin), -1, np.int64)
-    labels[rest] = dbscan(thin[rest], settings.eps, settings.min_points)
+    return PlanesRemoved(len(xyz), points, owner, thin, remove_planes(thin, settings) if len(thin) else np.zeros(0, bool))
+
+
+def cluster(prep: PlanesRemoved, settings: ClassicalSettings = ClassicalSettings()) -> tuple[np.ndarray, np.ndarray]:
+    """``(instance (N,) int32, 1..K or 0; score (N,) float32)`` for every input point."""
+    instance = np.zeros(prep.size, np.int32)
+    score = np.zeros(prep.size, np.float32)
+    if len(prep.thin) == 0:
+        return instance, score
+    rest = np.flatnonzero(~prep.on_plane)
+    labels = np.full(len(prep.thin), -1, np.int64)
+    labels[rest] = dbscan(prep.thin[rest], settings.eps, settings.min_points)
     ids, counts = np.unique(labels[labels >= 0], return_counts=True)
     big = counts >= settings.min_instance_points
     ids, counts = ids[big], counts[big]
     order = np.argsort(-counts, kind="stable")  # instance 1 = the largest cluster
-    thin_inst = np.zeros(len(thin), np.int32)
-    thin_score = np.zeros(len(thin), np.float32)
+    thin_inst = np.zeros(len(prep.thin), np.int32)
+    thin_score = np.zeros(len(prep.thin), np.float32)
     for rank, j in enumerate(order, start=1):
         members = labels == ids[j]
         thin_inst[members] = rank
         thin_score[members] = counts[j] / counts[order[0]]
-    instance[points] = thin_inst[owner]
-    score[points] = thin_score[owner]
+    instance[prep.points] = thin_inst[prep.owner]
+    score[prep.points] = thin_score[prep.owner]
     return instance, score
+
+
+def segment_classical(xyz: np.ndarray, settings: ClassicalSettings = ClassicalSettings()) -> tuple[np.ndarray, np.ndarray]:
+    """``(instance (N,) int32, 1..K or 0; score (N,) float32)`` for every point of ``xyz (N, 3)``."""
+    return cluster(prepare(xyz, settings), settings)

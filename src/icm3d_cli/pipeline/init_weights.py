@@ -36,15 +36,17 @@ def _classifier_prefix(state: dict[str, torch.Tensor]) -> str | None:
 
 
 def copy_matching(target: dict[str, torch.Tensor], source: dict[str, torch.Tensor],
-                  target_classes: list[str], source_classes: list[str]) -> tuple[dict[str, torch.Tensor], InitReport]:
-    """The target state dict with every matching tensor of ``source`` copied in (pure)."""
+                  target_classes: list[str], source_classes: list[str],
+                  fresh_prefixes: tuple[str, ...] = ()) -> tuple[dict[str, torch.Tensor], InitReport]:
+    """The target state dict with every matching tensor of ``source`` copied in (pure); tensors
+    whose names start with one of ``fresh_prefixes`` are left as they are."""
     out = {k: v.clone() for k, v in target.items()}
     prefix = _classifier_prefix(target)
     copied, fresh = 0, []
     matched: list[str] = []
     rows = [(i, source_classes.index(c)) for i, c in enumerate(target_classes) if c in source_classes]
     for name, value in target.items():
-        other = source.get(name)
+        other = None if name.startswith(tuple(fresh_prefixes)) else source.get(name)
         if prefix and name.startswith(prefix) and prefix == _classifier_prefix(source) and other is not None \
                 and other.shape[1:] == value.shape[1:]:
             for i, j in rows:  # one row (weight) or entry (bias) per class
@@ -59,7 +61,8 @@ def copy_matching(target: dict[str, torch.Tensor], source: dict[str, torch.Tenso
     return out, InitReport(copied, tuple(fresh), tuple(matched))
 
 
-def init_from_model(network: torch.nn.Module, class_names: list[str], model: str) -> InitReport:
+def init_from_model(network: torch.nn.Module, class_names: list[str], model: str,
+                    fresh_prefixes: tuple[str, ...] = ()) -> InitReport:
     """Load the weights of the model folder (or shipped model name) ``model`` into ``network``;
     a missing or bad model folder raises ``ModelError`` (exit 4)."""
     from icm3d_cli.model.checkpoint import load_model
@@ -67,7 +70,7 @@ def init_from_model(network: torch.nn.Module, class_names: list[str], model: str
 
     source_net, source_config = load_model(resolve_model(model))
     state, report = copy_matching(network.state_dict(), source_net.state_dict(), list(class_names),
-                                  list(source_config.class_names))
+                                  list(source_config.class_names), tuple(fresh_prefixes))
     if report.copied == 0:
         raise UsageError(f"run.init_from: {model} shares no tensor with this network (another architecture)")
     network.load_state_dict(state)

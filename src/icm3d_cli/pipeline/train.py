@@ -166,7 +166,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if config.run.init_from and not resume:
         from icm3d_cli.pipeline.init_weights import init_from_model
 
-        log(init_from_model(network, list(config.model.class_names), config.run.init_from).describe(config.run.init_from))
+        log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh).describe(config.run.init_from))
     if resume:
         if find_checkpoint(last_dir) is None:
             raise UsageError(f"--resume: {last_dir} holds no checkpoint")
