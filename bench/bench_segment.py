@@ -88,6 +88,8 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--segment-args", default="", help="more options for icm3d segment, e.g. '--voxel-size 0.03'")
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    parser.add_argument("--png", type=Path, default=None, help="also plot seconds and memory over scan size")
     args = parser.parse_args()
 
     from icm3d_cli.data.synthetic import generate_scan
@@ -95,6 +97,7 @@ def main() -> None:
 
     cases = [("dense", ROOM_48, int(float(s) * 1e6)) for s in args.sizes.split(",") if s]
     cases += [("area", (float(a) ** 0.5,) * 2, int(float(a) * args.density)) for a in args.areas.split(",") if a]
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         model = args.model or default_model(tmp_path)
@@ -113,8 +116,44 @@ def main() -> None:
             print(f"| {series} | {size[0]:.2f} x {size[1]:.2f} | {doc['num_points']:,} | {doc['num_network_points']:,} | "
                   f"{doc['num_blocks']} | {t['total']:.1f} | {result['wall']:.1f} | {t['network']:.1f} | "
                   f"{t['neighbourhoods']:.1f} | {result['peak_gb']:.2f} |", flush=True)
+            rows.append({"series": series, "room_m": list(size), "points": doc["num_points"],
+                         "network_points": doc["num_network_points"], "blocks": doc["num_blocks"],
+                         "file_s": t["total"], "wall_s": result["wall"], "network_s": t["network"],
+                         "neighbourhoods_s": t["neighbourhoods"], "peak_gb": result["peak_gb"]})
             path.unlink()
         print(f"load after: {os.getloadavg()[0]:.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"model": str(model), "threads": args.threads, "rows": rows}, indent=1))
+    if args.png:
+        plot_scaling(rows, args.png)
+
+
+def plot_scaling(rows: list[dict], path: Path) -> None:
+    """Seconds and peak memory against points (dense series) and against area (area series)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for series, marker in (("dense", "o"), ("area", "s")):
+        pts = [r for r in rows if r["series"] == series]
+        if not pts:
+            continue
+        x = [r["points"] / 1e6 for r in pts]
+        label = "one 48 m² room, denser" if series == "dense" else "larger rooms, same density"
+        axes[0].plot(x, [r["file_s"] for r in pts], marker=marker, label=label)
+        axes[1].plot(x, [r["peak_gb"] for r in pts], marker=marker, label=label)
+    axes[0].set(xlabel="million points", ylabel="seconds (read to written)", title="icm3d segment: time")
+    axes[1].set(xlabel="million points", ylabel="peak memory (GB)", title="icm3d segment: memory")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

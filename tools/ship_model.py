@@ -1,11 +1,12 @@
 """Copy a training checkpoint into a shipped model folder (weights + config, no optimizer state).
 
     .venv/bin/python tools/ship_model.py runs/indoor-synthetic/checkpoints/last models/indoor-synthetic \
-        [--set candidates=votes]
+        [--set candidates=votes] [--fp16]
 
 ``--set KEY=VALUE`` changes decoding defaults of the model config (score_threshold, nms_iou,
 min_points, candidates, ...); architecture keys are refused because the weights would no longer
-fit. The training metadata is kept, and the change is recorded in it.
+fit. ``--fp16`` stores the weights as float16 (half the size; widened to float32 when loaded).
+The training metadata is kept, and the change is recorded in it.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ def main() -> None:
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("target", type=Path)
     parser.add_argument("--set", dest="sets", action="append", default=[])
+    parser.add_argument("--fp16", action="store_true", help="store float16 weights")
     args = parser.parse_args()
 
     network, config = load_model(args.checkpoint)
@@ -44,7 +46,7 @@ def main() -> None:
         metadata["shipped_with"] = changes
     tmp = args.target.with_name(args.target.name + ".new")
     shutil.rmtree(tmp, ignore_errors=True)
-    save_model(tmp, network, config, metadata)
+    save_model(tmp, network, config, metadata, weights_dtype="float16" if args.fp16 else "float32")
     card = args.target / "README.md"
     if card.is_file():  # keep the model card
         shutil.copy2(card, tmp / "README.md")

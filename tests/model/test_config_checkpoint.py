@@ -67,6 +67,25 @@ def test_save_load_gives_identical_outputs(saved):
     assert doc["format_version"] == 1 and doc["metadata"] == {"trained_on": "synthetic"}
 
 
+def test_float16_folder_is_half_the_size_and_close(saved, tmp_path):
+    folder, net, config, f, nb = saved
+    half = save_model(tmp_path / "h", net, config, weights_dtype="float16")
+    assert (half / WEIGHTS_FILE).stat().st_size < 0.6 * (folder / WEIGHTS_FILE).stat().st_size
+    assert json.loads((half / CONFIG_FILE).read_text())["weights"]["dtype"] == "float16"
+    loaded, _ = load_model(half)
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
+    a, b = infer(net, f, nb), infer(loaded, f, nb)
+    torch.testing.assert_close(a.proj, b.proj, atol=2e-2, rtol=0)
+    torch.testing.assert_close(a.sem_prob, b.sem_prob, atol=2e-2, rtol=0)
+    doc = json.loads((half / CONFIG_FILE).read_text())
+    doc["weights"]["dtype"] = "float32"  # the header says float16: refused, never reinterpreted
+    (half / CONFIG_FILE).write_text(json.dumps(doc))
+    _refused(half, "float16")
+    doc["weights"]["dtype"] = "int8"
+    (half / CONFIG_FILE).write_text(json.dumps(doc))
+    _refused(half, "int8")
+
+
 def _refused(folder, match):
     with pytest.raises(ModelError, match=match) as info:
         load_model(folder)

@@ -4,7 +4,7 @@
 
     {"format": "icm3d-model", "format_version": 1,
      "config": {...ModelConfig.to_dict()...},
-     "weights": {"file": "model.safetensors", "sha256": "...", "num_tensors": 123},
+     "weights": {"file": "model.safetensors", "sha256": "...", "num_tensors": 123, "dtype": "float32"},
      "metadata": {...whatever the caller passed: training provenance, metrics...}}
 
 Loading never unpickles and never runs code from the folder: the weights are parsed by
@@ -12,6 +12,10 @@ Loading never unpickles and never runs code from the folder: the weights are par
 config (same tensor names, shapes and dtypes) and against the recorded SHA-256, and only then
 copied into the network. Any failure raises :class:`~icm3d_cli.errors.ModelError` with a message
 that says what is wrong.
+
+``weights.dtype`` ``"float16"`` (``save_model(..., weights_dtype="float16")``) stores the floating
+tensors at half size; they are checked as float16 and widened to float32 when loaded. A missing
+``dtype`` means float32 (folders written before the field existed).
 """
 
 from __future__ import annotations
@@ -36,27 +40,34 @@ FORMAT = "icm3d-model"
 FORMAT_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 def save_model(folder: str | Path, network: torch.nn.Module, config: ModelConfig,
-               extra_metadata: dict[str, Any] | None = None) -> Path:
+               extra_metadata: dict[str, Any] | None = None, weights_dtype: str = "float32") -> Path:
     """Write ``folder/model.safetensors`` and ``folder/config.json``; returns the folder.
 
     ``network`` must be the un-folded training network of ``config`` (its state dict is what
-    :func:`load_model` expects). ``extra_metadata`` must be JSON-serialisable.
+    :func:`load_model` expects). ``extra_metadata`` must be JSON-serialisable. ``weights_dtype``:
+    ``float32`` or ``float16`` (floating tensors stored at half size).
     """
+    if weights_dtype not in WEIGHT_DTYPES:
+        raise ValueError(f"weights_dtype must be one of {', '.join(WEIGHT_DTYPES)}, got {weights_dtype!r}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state = {name: t.detach().to("cpu").contiguous() for name, t in network.state_dict().items()}
     expected = build_network(config).state_dict()
     if set(state) != set(expected) or any(state[k].shape != expected[k].shape for k in expected):
         raise ModelError("network does not match its config (tensor names or shapes differ); is it folded?")
+    store = WEIGHT_DTYPES[weights_dtype]
+    state = {k: t.to(store) if t.is_floating_point() else t for k, t in state.items()}
     blob = st_save(state, metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
     doc = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "config": config.to_dict(),
-        "weights": {"file": WEIGHTS_FILE, "sha256": hashlib.sha256(blob).hexdigest(), "num_tensors": len(state)},
+        "weights": {"file": WEIGHTS_FILE, "sha256": hashlib.sha256(blob).hexdigest(), "num_tensors": len(state),
+                    "dtype": weights_dtype},
         "metadata": extra_metadata or {},
     }
     text = json.dumps(doc, indent=2, sort_keys=False) + "\n"
@@ -103,8 +114,12 @@ def load_model(folder: str | Path, device: torch.device | str = "cpu") -> tuple[
     except (SafetensorError, ValueError, RuntimeError, OverflowError) as exc:
         hint = " (it looks like a pickle/torch.save file, which icm3d never loads)" if blob[:2] in (b"PK", b"\x80\x02", b"\x80\x04", b"\x80\x05") else ""
         raise ModelError(f"{WEIGHTS_FILE} is not a valid safetensors file{hint}: {exc}", folder) from None
+    dtype_name = (doc.get("weights") or {}).get("dtype", "float32")
+    if dtype_name not in WEIGHT_DTYPES:
+        raise ModelError(f"{CONFIG_FILE}: weights.dtype {dtype_name!r} is not one of {', '.join(WEIGHT_DTYPES)}", folder)
+    stored = WEIGHT_DTYPES[dtype_name]
     network = build_network(config)
-    expected = network.state_dict()
+    expected = {k: t.to(stored) if t.is_floating_point() else t for k, t in network.state_dict().items()}
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
@@ -124,5 +139,5 @@ def load_model(folder: str | Path, device: torch.device | str = "cpu") -> tuple[
         raise ModelError(f"{WEIGHTS_FILE} does not match the checksum in {CONFIG_FILE} (modified or corrupted)", folder)
     if not all(torch.isfinite(t).all() for t in state.values() if t.is_floating_point()):
         raise ModelError(f"{WEIGHTS_FILE} holds non-finite values", folder)
-    network.load_state_dict(state, strict=True)
+    network.load_state_dict({k: t.float() if t.is_floating_point() else t for k, t in state.items()}, strict=True)
     return network.to(device).eval(), config
