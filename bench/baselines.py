@@ -7,7 +7,8 @@ Test data (never used for training or tuning):
 
 - ``synthetic``: 4 held-out synthetic indoor rooms (synthetic seed 9000);
 - ``scannet``: the ScanNet v2 validation rooms scene0006 and scene0007 (4 scans) of
-  ../shared/data/scannet50k (skipped with a message where that folder is absent).
+  ../shared/data/scannet50k (skipped with a message where that folder is absent). scannet-dev's
+  training validated on them; it is shipped from its *last* checkpoint, so they chose nothing.
 
 Methods: the classical baseline (``baselines.classical``: RANSAC planes + DBSCAN), with ``eps``,
 ``min_points`` and the plane share tuned by grid search on class-agnostic AP50 of *tuning* scans

@@ -1,7 +1,7 @@
 """Benchmark of ``icm3d segment`` end to end: seconds and peak memory per scan.
 
     .venv/bin/python bench/bench_segment.py [--sizes 0.25,1,4,10] [--areas 16,36,64,100]
-        [--density 20000] [--model PATH] [--threads N]
+        [--density 20000] [--model PATH] [--threads N] [--json OUT.json] [--png OUT.png]
 
 Two series of synthetic indoor scans (``data.synthetic.generate_scan("indoor", ...)``):
 
@@ -16,7 +16,7 @@ included), ``file`` is the time from reading the scan to its outputs written (th
 ``timings.total``), ``peak`` the process's maximum resident memory. The model is ``--model``, else
 ``models/indoor-synthetic``, else an untrained network of the default architecture (PointNet++,
 4096 points per block; it finds no instances, so decoding and merging cost less than with a
-trained model).
+trained model). ``--json`` writes the rows, ``--png`` plots seconds and peak memory over scan size.
 """
 
 from __future__ import annotations

@@ -5,7 +5,9 @@
 1. Train what the comparison needs and is missing (a finished run is kept):
    ``runs/bench-embed`` — the embed-and-cluster baseline with the same data, network, steps
    and optimiser as models/indoor-synthetic (``configs/indoor-synthetic.toml --steps 3000
-   --set model.paradigm="embed"``); the ablation runs (bench/ablation_ns.py).
+   --set model.paradigm="embed" --set data.stuff_as_instances=true``: as in ASIS, walls and
+   floors are instances too, since its decoder clusters every point); the ablation runs
+   (bench/ablation_ns.py).
 2. ``accuracy``: bench/baselines.py with ICM-3D project (models/indoor-synthetic), the embed
    baseline and models/scannet-dev where present.
 3. ``speed``: bench/bench_methods.py for the same methods (1 thread each).
@@ -34,11 +36,15 @@ EMBED_RUN = REPO / "runs" / "bench-embed"
 
 
 def methods(with_scannet: bool = True) -> str:
-    pairs = ["ICM-3D project (indoor-synthetic)=" + str(REPO / "models" / "indoor-synthetic"),
-             "embed + mean-shift (same budget)=" + str(EMBED_RUN / "checkpoints" / "last")]
-    if with_scannet and (REPO / "models" / "scannet-dev").is_dir():
-        pairs.append("ICM-3D project (scannet-dev)=" + str(REPO / "models" / "scannet-dev"))
-    return ",".join(pairs)
+    """LABEL=FOLDER pairs of the learned methods whose model folders exist."""
+    pairs = [("ICM-3D project (indoor-synthetic)", REPO / "models" / "indoor-synthetic"),
+             ("embed + mean-shift (same budget)", EMBED_RUN / "checkpoints" / "last")]
+    if with_scannet:
+        pairs.append(("ICM-3D project (scannet-dev)", REPO / "models" / "scannet-dev"))
+    missing = [label for label, folder in pairs if not (folder / "config.json").is_file()]
+    if missing:
+        print(f"left out (no model folder): {', '.join(missing)}", file=sys.stderr)
+    return ",".join(f"{label}={folder}" for label, folder in pairs if (folder / "config.json").is_file())
 
 
 def step(cmd: list[str]) -> None:
@@ -55,7 +61,7 @@ def main() -> None:
     only = set(args.only.split(","))
     if not args.skip_train and not (EMBED_RUN / "checkpoints" / "last").is_dir():
         step([ICM3D, "--quiet", "train", "-c", "configs/indoor-synthetic.toml", "-o", str(EMBED_RUN), "--steps", "3000",
-              "--set", 'model.paradigm="embed"'])
+              "--set", 'model.paradigm="embed"', "--set", "data.stuff_as_instances=true"])
     if "accuracy" in only:
         step([PY, "bench/baselines.py", "--models", methods(), "--json", str(RESULTS / "accuracy.json")])
     if "speed" in only:

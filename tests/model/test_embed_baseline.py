@@ -60,8 +60,9 @@ def test_discriminative_loss_matches_loops(seed):
     rng = np.random.default_rng(seed)
     e = rng.normal(size=(300, 5)).astype(np.float32)
     inst = rng.integers(0, 6, 300)
-    got = discriminative_loss(torch.from_numpy(e), torch.from_numpy(inst), 0.5, 1.5, 0.001)
-    assert float(got) == pytest.approx(discriminative_naive(e, inst, 0.5, 1.5, 0.001), rel=1e-5)
+    for reg in (0.001, 0.5):
+        got = discriminative_loss(torch.from_numpy(e), torch.from_numpy(inst), 0.5, 1.5, reg)
+        assert float(got) == pytest.approx(discriminative_naive(e, inst, 0.5, 1.5, reg), rel=1e-5)
 
 
 def test_discriminative_loss_zero_for_tight_far_clusters_and_no_instances():
@@ -69,6 +70,8 @@ def test_discriminative_loss_zero_for_tight_far_clusters_and_no_instances():
     inst = np.repeat([1, 2, 3], 50)
     got = discriminative_loss(torch.from_numpy(e), torch.from_numpy(inst), 0.5, 1.5, 0.0)
     assert float(got) == 0.0
+    reg = discriminative_loss(torch.from_numpy(e), torch.from_numpy(inst), 0.5, 1.5, 0.1)
+    assert float(reg) == pytest.approx(0.1 * 10.0)  # only the regulariser: mean centre norm 10
     none = discriminative_loss(torch.from_numpy(e), torch.zeros(150, dtype=torch.long), 0.5, 1.5, 0.001)
     assert float(none) == 0.0
 
@@ -82,6 +85,16 @@ def test_mean_shift_matches_naive(seed):
     assert same_partition(labels, mean_shift_naive(x, 0.6))
 
 
+def test_mean_shift_keeps_a_tight_cluster_off_the_bin_centres():
+    rng = np.random.default_rng(3)
+    tight = 0.28 + rng.normal(scale=0.01, size=(50, 5))  # near a bin corner in 5-D (bandwidth 0.6)
+    other = 3.0 + rng.normal(scale=0.01, size=(50, 5))
+    labels, modes = mean_shift(np.concatenate([tight, other]), 0.6)
+    assert len(modes) == 2 and same_partition(labels, np.repeat([0, 1], 50))
+    alone, modes = mean_shift(tight, 0.6)
+    assert len(modes) == 1 and (alone == 0).all()
+
+
 def test_mean_shift_separates_distinct_blobs():
     rng = np.random.default_rng(7)
     centres = np.eye(5) * 3.0  # pairwise 4.2 apart, bandwidth 0.6
@@ -92,7 +105,7 @@ def test_mean_shift_separates_distinct_blobs():
 
 def test_ideal_embeddings_decode_to_ground_truth():
     _, _, instance, semantic = make_block(n=2048, num_instances=4, seed=3)
-    codes = np.eye(5, 5) * 3.0  # instance k -> its own corner; floor (0) -> code 0
+    codes = np.eye(5, 5) * 3.0  # instance k (floor: 0) -> its own axis, 3 apart from every other
     embed = torch.from_numpy(codes[instance].astype(np.float32))
     sem = torch.nn.functional.one_hot(torch.from_numpy(np.maximum(semantic, 0)).long(), 5).float()
     found = decode_block(Predictions(sem_prob=sem, embed=embed), DecodeSettings(min_points=10))

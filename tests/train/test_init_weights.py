@@ -36,6 +36,9 @@ def test_same_shapes_copied_classifier_rows_by_name_rest_fresh():
     assert torch.equal(b[2], target["semantic.layers.1.linear.bias"][2])
     assert report.classes_matched == ("chair", "table")
     assert report.fresh == ("category.w",) and report.copied == 4
+    _, other_width = copy_matching(state(4, seed=2), {**source, "semantic.layers.1.linear.weight": torch.ones(3, 7)},
+                                   ["chair"], ["table", "box", "chair"])
+    assert other_width.classes_matched == () and "semantic.layers.1.linear.bias" in other_width.fresh
     assert torch.equal(target["semantic.layers.1.linear.weight"], state(4, width=6, seed=2)["semantic.layers.1.linear.weight"])  # input untouched
     kept, report = copy_matching(target, source, ["chair"], ["chair"], fresh_prefixes=("backbone.",))
     assert torch.equal(kept["backbone.w"], target["backbone.w"]) and "backbone.w" in report.fresh
@@ -57,6 +60,10 @@ def test_train_init_from_copies_weights_and_bad_folder_exit_4(tmp_path):
     bad = runner.invoke(app, ["--quiet", "train", *tiny, "-o", str(tmp_path / "c"), "--steps", "1",
                               "--init", str(tmp_path / "nothing")])
     assert bad.exit_code == 4 and "nothing" in bad.stderr
+    assert not (tmp_path / "c").exists()  # nothing written: the same command can simply be rerun
+    typo = runner.invoke(app, ["--quiet", "train", *tiny, "-o", str(tmp_path / "d"), "--steps", "1",
+                               "--init", str(first / "checkpoints" / "last"), "--set", 'run.init_fresh=["categroy."]'])
+    assert typo.exit_code == 2 and "categroy." in typo.stderr
 
 
 def test_embed_baseline_trains_validates_and_segments(tmp_path):

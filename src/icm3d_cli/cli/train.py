@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -42,9 +43,9 @@ def train(
 
         sets = list(overrides or [])
         if data:
-            sets.append(f'data.train="{data}"')
+            sets.append(f"data.train={json.dumps(data)}")  # a TOML basic string (quotes, backslashes)
         if val:
-            sets.append(f'data.val="{val}"')
+            sets.append(f"data.val={json.dumps(val)}")
         if steps is not None and epochs is not None:
             raise UsageError("give --steps or --epochs, not both")
         if steps is not None:
@@ -52,7 +53,7 @@ def train(
         if seed is not None:
             sets.append(f"run.seed={seed}")
         if init is not None:
-            sets.append(f'run.init_from="{init}"')
+            sets.append(f"run.init_from={json.dumps(init)}")
         if workers is not None:
             sets.append(f"run.workers={workers}")
         if resume and config is None and not overrides and (out / "config.toml").exists():

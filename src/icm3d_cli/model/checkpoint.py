@@ -61,6 +61,8 @@ def save_model(folder: str | Path, network: torch.nn.Module, config: ModelConfig
         raise ModelError("network does not match its config (tensor names or shapes differ); is it folded?")
     store = WEIGHT_DTYPES[weights_dtype]
     state = {k: t.to(store) if t.is_floating_point() else t for k, t in state.items()}
+    if not all(torch.isfinite(t).all() for t in state.values() if t.is_floating_point()):
+        raise ModelError(f"the weights do not fit {weights_dtype} (values beyond its range); save them as float32")
     blob = st_save(state, metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
     doc = {
         "format": FORMAT,
@@ -115,7 +117,7 @@ def load_model(folder: str | Path, device: torch.device | str = "cpu") -> tuple[
         hint = " (it looks like a pickle/torch.save file, which icm3d never loads)" if blob[:2] in (b"PK", b"\x80\x02", b"\x80\x04", b"\x80\x05") else ""
         raise ModelError(f"{WEIGHTS_FILE} is not a valid safetensors file{hint}: {exc}", folder) from None
     dtype_name = (doc.get("weights") or {}).get("dtype", "float32")
-    if dtype_name not in WEIGHT_DTYPES:
+    if not isinstance(dtype_name, str) or dtype_name not in WEIGHT_DTYPES:
         raise ModelError(f"{CONFIG_FILE}: weights.dtype {dtype_name!r} is not one of {', '.join(WEIGHT_DTYPES)}", folder)
     stored = WEIGHT_DTYPES[dtype_name]
     network = build_network(config)

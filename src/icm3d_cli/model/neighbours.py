@@ -13,7 +13,8 @@ Conventions (N = points of the block, B = blocks in a batch, all indices are *pe
   max-pool unchanged).
 - ``three_nn``: the 3 nearest coarse points of every dense point and inverse-distance weights
   ``1/(d + 1e-8)`` normalised to sum to 1 (fewer than 3 coarse points: extra slots get weight 0).
-- ``cube_knn``: the ``k`` nearest block points of every cube centre (flat cube order).
+- ``cube_knn``: the ``k`` nearest block points of every cube centre (flat cube order); the embed
+  baseline has no cube score head and gets an empty ``(0, k)`` table.
 """
 
 from __future__ import annotations
@@ -237,7 +238,11 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig) -> Neighbourhoo
             interp_weight.append(w3)
             level_xyz.append(centres)
             prev, prev_nns = centres, centre_nns
-    cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, nns0)
+    if config.paradigm == "embed":  # no cube score head: no cube neighbours (an empty (0, Kc) table)
+        grid_min, cube_size = cube_grid(xyz, config.num_cubes)
+        cube_idx = np.zeros((0, config.cube_neighbours), np.int64)
+    else:
+        cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, nns0)
 
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a))[None]

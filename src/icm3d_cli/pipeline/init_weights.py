@@ -39,26 +39,31 @@ def copy_matching(target: dict[str, torch.Tensor], source: dict[str, torch.Tenso
                   target_classes: list[str], source_classes: list[str],
                   fresh_prefixes: tuple[str, ...] = ()) -> tuple[dict[str, torch.Tensor], InitReport]:
     """The target state dict with every matching tensor of ``source`` copied in (pure); tensors
-    whose names start with one of ``fresh_prefixes`` are left as they are."""
+    whose names start with one of ``fresh_prefixes`` are left as they are (a prefix that names no
+    tensor is an error: it is a typo)."""
+    for p in fresh_prefixes:
+        if not any(name.startswith(p) for name in target):
+            raise UsageError(f"run.init_fresh: {p!r} is the start of no tensor name (e.g. 'category.', 'score.', 'backbone.')")
     out = {k: v.clone() for k, v in target.items()}
     prefix = _classifier_prefix(target)
-    copied, fresh = 0, []
-    matched: list[str] = []
     rows = [(i, source_classes.index(c)) for i, c in enumerate(target_classes) if c in source_classes]
+    # the classifier's rows are copied by class when its weight has the same input width in both
+    classifier = bool(prefix) and prefix == _classifier_prefix(source) and (prefix + "weight") in source \
+        and source[prefix + "weight"].shape[1:] == target[prefix + "weight"].shape[1:] and bool(rows)
+    copied, fresh = 0, []
     for name, value in target.items():
         other = None if name.startswith(tuple(fresh_prefixes)) else source.get(name)
-        if prefix and name.startswith(prefix) and prefix == _classifier_prefix(source) and other is not None \
-                and other.shape[1:] == value.shape[1:]:
+        if classifier and name.startswith(prefix) and other is not None:
             for i, j in rows:  # one row (weight) or entry (bias) per class
                 out[name][i] = other[j].to(value.dtype)
-            matched = [target_classes[i] for i, _ in rows]
             copied += 1
-        elif other is not None and other.shape == value.shape:
+        elif other is not None and other.shape == value.shape and not (prefix and name.startswith(prefix)):
             out[name] = other.to(value.dtype).clone()
             copied += 1
         else:
             fresh.append(name)
-    return out, InitReport(copied, tuple(fresh), tuple(matched))
+    matched = tuple(target_classes[i] for i, _ in rows) if classifier else ()
+    return out, InitReport(copied, tuple(fresh), matched)
 
 
 def init_from_model(network: torch.nn.Module, class_names: list[str], model: str,

@@ -153,20 +153,20 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
         raise UsageError(f"optim.batch_size={o.batch_size} must be a multiple of the {dist.world} processes")
     last_dir, best_dir = run_dir / "checkpoints" / "last", run_dir / "checkpoints" / "best"
     metrics_path = run_dir / "metrics.jsonl"
-    if dist.main:
-        if not resume and (run_dir / "config.toml").exists():
-            raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another -o")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
+    if dist.main and not resume and (run_dir / "config.toml").exists():
+        raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another -o")
 
     torch.manual_seed(config.run.seed)
     network = build_network(config.model).to(dev)
     optimizer = torch.optim.Adam(network.parameters(), lr=o.lr, weight_decay=o.weight_decay)
     state = TrainState()
-    if config.run.init_from and not resume:
+    if config.run.init_from and not resume:  # before the run folder exists: a bad --init leaves none
         from icm3d_cli.pipeline.init_weights import init_from_model
 
         log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh).describe(config.run.init_from))
+    if dist.main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
     if resume:
         if find_checkpoint(last_dir) is None:
             raise UsageError(f"--resume: {last_dir} holds no checkpoint")
