@@ -142,6 +142,21 @@ def test_missing_default_model_names_the_folder(monkeypatch, tmp_path):
         resolve_model(tmp_path / "nowhere")
 
 
+def test_shipped_models_by_name():
+    from icm3d_cli.data.classes import INDOOR_CLASSES, SCANNET20_CLASSES
+    from icm3d_cli.pipeline.models import DEFAULT_MODEL, open_model, shipped_models_dir
+
+    shipped = shipped_models_dir()
+    for name, classes in (("indoor-synthetic", INDOOR_CLASSES), ("scannet-dev", SCANNET20_CLASSES)):
+        if not (shipped / name).is_dir():
+            pytest.skip(f"the shipped model {name} is not there")
+        model = open_model(name)
+        assert model.folder.resolve() == (shipped / name).resolve() and tuple(model.class_names) == tuple(classes)
+        assert (shipped / name / "README.md").is_file()  # every shipped model has its card
+    assert DEFAULT_MODEL == "indoor-synthetic"
+    assert "Terms of Use" in (shipped / "scannet-dev" / "README.md").read_text()
+
+
 def test_bad_precision_and_device_are_usage_errors(model_folder):
     from icm3d_cli.pipeline.models import open_model
 

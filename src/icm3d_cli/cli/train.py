@@ -67,7 +67,7 @@ def train(
         configure_torch()
         from icm3d_cli.pipeline.train import train as run_training
 
-        command = "icm3d train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else ""
+        command = "icm3d " + " ".join(sys.argv[1:]) if "train" in sys.argv[1:] else ""  # as typed, global options too
         state = _with_progress(lambda progress: run_training(cfg, out, resume=resume, device=settings.device,
                                                              progress=progress, log=info, command=command), cfg.optim.steps)
         best = f"; best {cfg.validation.best_metric} {state.best:.3f} at step {state.best_step}" if state.best is not None else ""
