@@ -40,6 +40,24 @@ def make_block(n: int = 2048, num_instances: int = 4, seed: int = 0, floor_fract
     return xyz[perm], features[perm], instance[perm], semantic[perm]
 
 
+def fit_block(net, features, nb, targets, weights, steps: int, lr: float = 1e-2) -> list[float]:
+    """``steps`` Adam steps of ``net`` on one block; returns the total loss of every step."""
+    import torch
+
+    from icm3d_cli.model.losses import compute_losses
+
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    losses = []
+    for _ in range(steps):
+        net.train()
+        terms = compute_losses(net(features, nb), [targets], weights)
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+        losses.append(float(terms["total"].detach()))
+    return losses
+
+
 def small_pointnet2(points: int = 1024, **changes) -> ModelConfig:
     spec = PointNet2Spec(
         npoints=(256, 64, 16, 4),

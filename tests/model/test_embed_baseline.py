@@ -17,7 +17,7 @@ from icm3d_cli.model.neighbours import compute_neighbourhoods
 from icm3d_cli.model.reference import forward_naive
 from icm3d_cli.model.targets import build_targets
 
-from .conftest import make_block, small_pointnet2
+from .conftest import fit_block, make_block, small_pointnet2
 
 
 def discriminative_naive(e: np.ndarray, inst: np.ndarray, dv: float, dd: float, reg: float) -> float:
@@ -142,15 +142,7 @@ def test_embed_overfits_one_block():
         targets = build_targets(xyz, instance, semantic, config)
         features = torch.from_numpy(feats)[None]
         net = build_network(config)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
-        losses = []
-        for _ in range(250):
-            net.train()
-            terms = compute_losses(net(features, nb), [targets], LossWeights())
-            opt.zero_grad()
-            terms["total"].backward()
-            opt.step()
-            losses.append(float(terms["total"].detach()))
+        losses = fit_block(net, features, nb, targets, LossWeights(), 250)
         assert np.mean(losses[-10:]) < 0.2 * np.mean(losses[:10])
         found = decode_block(infer(net.eval(), features, nb).select(0), DecodeSettings.from_config(config))
         for k in targets.instance_ids:

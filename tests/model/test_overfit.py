@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from icm3d_cli.model.decode import DecodeSettings, decode_block
-from icm3d_cli.model.losses import LossWeights, compute_losses
+from icm3d_cli.model.losses import LossWeights
 from icm3d_cli.model.network import build_network, infer
 from icm3d_cli.model.neighbours import compute_neighbourhoods
 from icm3d_cli.model.targets import build_targets
 
-from .conftest import make_block, small_pointnet, small_pointnet2
+from .conftest import fit_block, make_block, small_pointnet, small_pointnet2
 
 
 @pytest.mark.slow
@@ -40,16 +40,8 @@ def _overfit(backbone: str, paradigm: str, candidates: str) -> None:
     targets = build_targets(xyz, instance, semantic, config)
     features = torch.from_numpy(feats)[None]
     net = build_network(config)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     weights = LossWeights(score_pos_weight=20.0)  # few positive cubes among Ns^3: speeds this test up
-    losses = []
-    for _ in range(400):
-        net.train()
-        terms = compute_losses(net(features, nb), [targets], weights)
-        opt.zero_grad()
-        terms["total"].backward()
-        opt.step()
-        losses.append(float(terms["total"].detach()))
+    losses = fit_block(net, features, nb, targets, weights, 400)
     assert np.mean(losses[-10:]) < 0.1 * np.mean(losses[:10])
     pred = infer(net.eval(), features, nb).select(0)
     found = decode_block(pred, DecodeSettings.from_config(config))

@@ -94,14 +94,8 @@ class SemanticHead(nn.Module):
         return run(self.layers, feats)
 
 
-class EmbedHead(nn.Module):
-    def __init__(self, in_channels: int, widths: tuple[int, ...], dim: int) -> None:
-        super().__init__()
-        self.layers = mlp(in_channels, widths)
-        self.layers.append(LinearBN(widths[-1] if widths else in_channels, dim, bn=False, relu=False))
-
-    def forward(self, feats: torch.Tensor) -> torch.Tensor:
-        return run(self.layers, feats)
+class EmbedHead(SemanticHead):
+    """The same per-point MLP, with ``embed_dim`` outputs that are embeddings, not class logits."""
 
 
 def build_category_head(config: ModelConfig) -> nn.Module:
