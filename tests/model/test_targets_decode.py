@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from icm3d_cli.model.config import ModelConfig
-from icm3d_cli.model.decode import (DecodeSettings, decode_block, greedy_nms, instance_labels, mask_iou,
+from icm3d_cli.model.decode import (DecodeSettings, decode_block, greedy_nms, greedy_nms_masks, instance_labels, mask_iou,
                                     matrix_nms)
 from icm3d_cli.model.grid import cube_grid
 from icm3d_cli.model.network import Predictions
@@ -173,6 +173,10 @@ def test_nms_helpers_against_loops():
         if all(iou[k, i] <= 0.3 for k in kept):
             kept.append(i)
     assert keep.tolist() == kept
+    for seed in range(20):  # the row-by-row version keeps exactly what the matrix version keeps
+        masks = torch.from_numpy(np.random.default_rng(seed).random((50, 300)) > rng.uniform(0.3, 0.9))
+        for threshold in (0.1, 0.3, 0.6):
+            assert greedy_nms_masks(masks, threshold).tolist() == greedy_nms(mask_iou(masks).numpy(), threshold).tolist()
     dup = np.array([[1.0, 1.0], [1.0, 1.0]])
     keep_m, decayed = matrix_nms(dup, np.array([0.9, 0.8]), 0.1)
     assert keep_m.tolist() == [0] and decayed[1] == pytest.approx(0.0)

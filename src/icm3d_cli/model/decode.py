@@ -120,6 +120,23 @@ def greedy_nms(iou: np.ndarray, threshold: float) -> np.ndarray:
     return np.asarray(keep, dtype=np.int64)
 
 
+def greedy_nms_masks(binary: torch.Tensor, threshold: float) -> np.ndarray:
+    """:func:`greedy_nms` of ranked binary masks ``(M, N)`` without the ``(M, M)`` IoU matrix: only
+    the rows of kept masks are computed (K x M x N work instead of M x M x N; K, the kept masks,
+    is a few per block while M can be hundreds). Same result: 0/1 sums are exact in float32."""
+    m = binary.float()
+    count = m.sum(1)
+    suppressed = torch.zeros(len(m), dtype=torch.bool)
+    keep = []
+    for i in range(len(m)):
+        if suppressed[i]:
+            continue
+        keep.append(i)
+        inter = m @ m[i]
+        suppressed |= inter / (count + count[i] - inter).clamp(min=1.0) > threshold
+    return np.asarray(keep, dtype=np.int64)
+
+
 def matrix_nms(iou: np.ndarray, scores: np.ndarray, keep_threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """SOLOv2 matrix NMS, linear kernel; ranked inputs. Returns (kept indices, decayed scores)."""
     upper = np.triu(iou, k=1)  # upper[i, j]: overlap of j with the better-ranked i
@@ -181,13 +198,12 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) 
     inst_score = score[cubes] * maskness
     order = torch.argsort(inst_score, descending=True, stable=True)
     cubes, soft, binary, inst_score = cubes[order], soft[order], binary[order], inst_score[order]
-    iou = mask_iou(binary).numpy()
     scores_np = inst_score.numpy()
     if settings.nms == "matrix":
-        keep, decayed = matrix_nms(iou, scores_np, settings.matrix_keep)
+        keep, decayed = matrix_nms(mask_iou(binary).numpy(), scores_np, settings.matrix_keep)
         scores_np = decayed
     else:
-        keep = greedy_nms(iou, settings.nms_iou)
+        keep = greedy_nms_masks(binary, settings.nms_iou)
     keep_t = torch.from_numpy(keep)
     kept_soft = torch.where(binary[keep_t], soft[keep_t], torch.full((), -1.0))  # (K, N)
     best_val, best = kept_soft.max(dim=0)
