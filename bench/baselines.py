@@ -52,8 +52,7 @@ def scans(spec: str, seed: int, rooms: list[str] | None):
     from icm3d_cli.data.datasets import open_dataset
 
     data = open_dataset(spec, seed=seed)
-    refs = [r for r in data.scenes if not rooms or any(r.room == x or r.room.startswith(x) for x in rooms)]
-    return data, refs
+    return data, list(data.scenes_in(rooms or ()))
 
 
 def score_classical(prepared, truths, data, settings) -> dict:

@@ -55,6 +55,8 @@ def test_scannet_preprocessed_shared_data():
     assert len(ds) == 17 and len(ds.rooms) == 8
     train, val = split_by_room(ds, val_fraction=0.25)
     assert set(train.rooms).isdisjoint(val.rooms) and len(train) + len(val) == 17 and len(val.rooms) == 2
+    assert [r.name for r in ds.scenes_in(["scene0006", "scene0007"])] == ["scene0006_00", "scene0006_01", "scene0006_02", "scene0007_00"]
+    assert len(ds.scenes_in(["scene000"])) == 17 and ds.scenes_in([]) == ds.scenes
     for ref in ds.scenes[:3]:
         scan = ref.load()
         assert scan.num_points == 50_000

@@ -63,6 +63,10 @@ class Dataset:
     def rooms(self) -> list[str]:
         return sorted({s.room for s in self.scenes})
 
+    def scenes_in(self, rooms: Collection[str]) -> tuple[SceneRef, ...]:
+        """The scans whose room is one of ``rooms`` or starts with one of them (all if empty)."""
+        return tuple(s for s in self.scenes if not rooms or any(s.room == r or s.room.startswith(r) for r in rooms))
+
     def subset(self, rooms: Collection[str]) -> "Dataset":
         keep = set(rooms)
         return Dataset(self.spec, self.class_names, tuple(s for s in self.scenes if s.room in keep), self.stuff)

@@ -173,9 +173,7 @@ def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9
     if split != "all":
         train, val = split_by_room(data, DataConfig().val_fraction, RunConfig().seed)
         data = val if split == "val" else train
-    scenes = data.scenes
-    if rooms:
-        scenes = tuple(s for s in scenes if any(s.room == r or s.room.startswith(r) for r in rooms))
+    scenes = data.scenes_in(rooms or ())
     if not scenes:
         raise UsageError(f"--data {spec}: no scans to evaluate")
     target = list(data.class_names)
