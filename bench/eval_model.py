@@ -18,6 +18,7 @@ import json
 from icm3d_cli.data.classes import INDOOR_TO_S3DIS, INDOOR_TO_SCANNET20
 from icm3d_cli.pipeline.evaluate import evaluate_model
 from icm3d_cli.pipeline.models import open_model
+from icm3d_cli.pipeline.segment import SegmentOptions
 
 MAPS = {"scannet20": INDOOR_TO_SCANNET20, "s3dis": INDOOR_TO_S3DIS}
 
@@ -29,13 +30,15 @@ def main() -> None:
     parser.add_argument("--synthetic-seed", type=int, default=9000)
     parser.add_argument("--rooms", default="", help="comma-separated room names or prefixes to keep")
     parser.add_argument("--map", choices=sorted(MAPS), default=None)
+    parser.add_argument("--voxel-size", type=float, default=None, help="segment's --voxel-size (default: the model's)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     result = evaluate_model(open_model(args.model), args.data, "all", args.synthetic_seed, rooms or None,
                             MAPS.get(args.map) if args.map else None,
-                            progress=lambda k, n, name: print(f"[{k}/{n}] {name}", flush=True))
+                            progress=lambda k, n, name: print(f"[{k}/{n}] {name}", flush=True),
+                            options=SegmentOptions(voxel_size=args.voxel_size))
     result["data"]["map"] = args.map
     ag, sc, s3 = result["class_agnostic"], result["scannet"], result["s3dis"]
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731

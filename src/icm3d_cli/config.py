@@ -105,7 +105,7 @@ class TrainConfig:
             class_names=tuple(class_names), num_classes=len(class_names),
             feature_names=self.blocks.feature_names, in_channels=self.blocks.num_features,
             points_per_block=self.blocks.num_points, block_size=self.blocks.block_size,
-            block_stride=self.blocks.stride,
+            block_stride=self.blocks.stride, voxel_size=self.blocks.voxel_size,
         )
         return dataclasses.replace(self, model=model)
 

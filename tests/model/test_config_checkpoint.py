@@ -25,6 +25,9 @@ def test_config_round_trip_and_json():
     assert again == config and again.pointnet2.radii == config.pointnet2.radii
     assert isinstance(again.class_names, tuple)
     assert ModelConfig.from_dict({}) == ModelConfig()
+    # folders written before a field existed load with its default (voxel_size came later)
+    older = {k: v for k, v in config.to_dict().items() if k != "voxel_size"}
+    assert ModelConfig.from_dict(older).voxel_size == ModelConfig().voxel_size
 
 
 @pytest.mark.parametrize("data, key", [
@@ -35,6 +38,7 @@ def test_config_round_trip_and_json():
     ({"backbone": "dgcnn"}, "backbone"),
     ({"class_names": ["a"]}, "class_names"),
     ({"pointnet2": {"radii": [0.1, 0.2]}}, "pointnet2.radii"),
+    ({"voxel_size": -0.01}, "voxel_size"),
 ])
 def test_config_rejects_bad_keys_naming_them(data, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

@@ -73,7 +73,7 @@ def segment(
     score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3).")] = None,
     nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's, usually 0.3).")] = None,
     min_points: Annotated[int | None, typer.Option("--min-points", help="Drop instances of fewer network points (voxels) (default: the model's).")] = None,
-    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: block size / 50 = 2 cm).")] = None,
+    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models).")] = None,
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,

@@ -48,7 +48,8 @@ def _from_dict(cls: type, data: Mapping[str, object]) -> object:
 @dataclass(frozen=True)
 class BlockConfig:
     """Block and feature settings; part of a model's config, so inference cuts blocks exactly as
-    training did."""
+    training did. ``voxel_size`` is for inference only: ``segment`` thins a scan to one point per
+    cube of that edge before tiling (0 keeps every point); training samples raw scans."""
 
     block_size: float = 1.0
     stride: float = 0.5
@@ -56,12 +57,15 @@ class BlockConfig:
     use_rgb: bool = True
     use_normalized_xyz: bool = True
     z_centre: str = "block"
+    voxel_size: float = 0.04
 
     def __post_init__(self) -> None:
         if not self.block_size > 0 or not 0 < self.stride <= self.block_size:
             raise ValueError(f"need 0 < stride <= block_size, got stride {self.stride}, block_size {self.block_size}")
         if self.num_points < 1:
             raise ValueError(f"num_points must be >= 1, got {self.num_points}")
+        if not self.voxel_size >= 0:
+            raise ValueError(f"voxel_size must be >= 0, got {self.voxel_size}")
         if self.z_centre not in ("block", "floor"):
             raise ValueError(f"z_centre must be 'block' or 'floor', got {self.z_centre!r}")
 

@@ -111,6 +111,7 @@ class ModelConfig:
     points_per_block: int = 4096
     block_size: float = 1.0
     block_stride: float = 0.5
+    voxel_size: float = 0.04  # inference: scans thinned to one point per cube of this edge (0: none)
     pointnet2: PointNet2Spec = field(default_factory=PointNet2Spec)
     pointnet: PointNetSpec = field(default_factory=PointNetSpec)
     # heads: hidden widths (the paper: three 32-channel layers for project, two for flatten)
@@ -160,6 +161,8 @@ class ModelConfig:
             raise ConfigError(f"class_names: {len(self.class_names)} names for num_classes={self.num_classes}")
         if self.bandwidth <= 0:
             raise ConfigError(f"bandwidth: must be positive, got {self.bandwidth}")
+        if not self.voxel_size >= 0:
+            raise ConfigError(f"voxel_size: must be >= 0, got {self.voxel_size}")
         for name in ("project_widths", "flatten_widths", "score_widths", "semantic_widths", "embed_widths"):
             if any(w < 1 for w in getattr(self, name)):
                 raise ConfigError(f"{name}: widths must be positive")

@@ -1,7 +1,8 @@
 """Sampling and neighbour indices of a block, computed once outside autograd with compiled tools.
 
 Farthest-point sampling uses Open3D's (legacy) ``farthest_point_down_sample``; ball query, 3-NN and
-the cube-centre kNN use Open3D's core ``NearestNeighborSearch`` (nanoflann, multi-threaded). The
+the cube-centre kNN use pykdtree's k-d tree (C, OpenMP), measured 1.3-2x faster than Open3D's core
+``NearestNeighborSearch`` on these sizes (docs/BENCHMARKS.md, "Neighbourhood search"). The
 network only gathers with the index tensors made here, so it stays plain tensor math. A naive
 pure-torch version of every search lives in :mod:`icm3d_cli.model.reference` for tests and the
 benchmark only.
@@ -23,8 +24,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import open3d as o3d
-import open3d.core as o3c
 import torch
+from pykdtree.kdtree import KDTree
 
 from .config import ModelConfig
 from .grid import cube_centres, cube_grid
@@ -125,10 +126,6 @@ def stack_neighbourhoods(items: list[Neighbourhoods]) -> Neighbourhoods:
 # single searches (numpy in, numpy out)
 
 
-def _o3c(array: np.ndarray) -> o3c.Tensor:
-    return o3c.Tensor.from_numpy(np.ascontiguousarray(array, dtype=np.float32))
-
-
 def farthest_point_sample(xyz: np.ndarray, num: int) -> np.ndarray:
     """Indices ``(num,)`` int64 of a farthest-point sample of ``xyz (N, 3)`` that starts at point 0.
 
@@ -150,39 +147,41 @@ def farthest_point_sample(xyz: np.ndarray, num: int) -> np.ndarray:
     return idx
 
 
-def _nns(points: np.ndarray) -> o3c.nns.NearestNeighborSearch:
-    return o3c.nns.NearestNeighborSearch(_o3c(points))
+def _tree(points: np.ndarray) -> KDTree:
+    return KDTree(np.ascontiguousarray(points, dtype=np.float32))
 
 
-def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int,
-               nns: o3c.nns.NearestNeighborSearch | None = None) -> np.ndarray:
+def _query(tree: KDTree, queries: np.ndarray, k: int, radius: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(idx (Q, k) int64, squared distances (Q, k) float32)`` of the ``k`` nearest tree points of
+    each query, nearest first; with ``radius``, slots beyond it hold index ``tree.n``."""
+    d2, idx = tree.query(np.ascontiguousarray(queries, dtype=np.float32), k=k, sqr_dists=True,
+                         distance_upper_bound=None if radius is None else float(radius))
+    return idx.astype(np.int64).reshape(len(queries), k), d2.reshape(len(queries), k)
+
+
+def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, tree: KDTree | None = None) -> np.ndarray:
     """``(S, k)`` int64: the ``k`` nearest ``points`` within ``radius`` of each centre, padded with the
     nearest (a centre with no point in range gets its nearest point, whatever the distance)."""
-    nns = nns or _nns(points)
-    nns.hybrid_index(float(radius))
-    idx, _, counts = nns.hybrid_search(_o3c(centres), float(radius), int(k))
-    idx = idx.numpy().astype(np.int64).reshape(len(centres), k)  # a copy: no Open3D memory outlives the call
-    counts = counts.numpy()
-    if (counts == 0).any():
-        empty = np.flatnonzero(counts == 0)
-        nns.knn_index()
-        nearest, _ = nns.knn_search(_o3c(centres[empty]), 1)
-        idx[empty, 0] = nearest.numpy().reshape(-1)
-    missing = idx < 0
+    tree = tree or _tree(points)
+    kk = min(k, len(points))
+    idx, _ = _query(tree, centres, kk, radius)
+    missing = idx >= len(points)
+    if missing[:, 0].any():
+        empty = np.flatnonzero(missing[:, 0])
+        idx[empty, 0] = _query(tree, centres[empty], 1)[0][:, 0]
     if missing.any():
         idx = np.where(missing, idx[:, :1], idx)
+    if kk < k:
+        idx = np.concatenate([idx, np.repeat(idx[:, :1], k - kk, axis=1)], axis=1)
     return idx
 
 
-def three_nn(dense: np.ndarray, coarse: np.ndarray,
-             nns: o3c.nns.NearestNeighborSearch | None = None) -> tuple[np.ndarray, np.ndarray]:
+def three_nn(dense: np.ndarray, coarse: np.ndarray, tree: KDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(idx (M, 3) int64, weight (M, 3) float32)``: 3 nearest ``coarse`` points of each ``dense`` one."""
     k = min(3, len(coarse))
-    nns = nns or _nns(coarse)
-    nns.knn_index()
-    idx, d2 = nns.knn_search(_o3c(dense), k)
-    idx = idx.numpy().astype(np.int64).reshape(len(dense), k)  # a copy: no Open3D memory outlives the call
-    recip = 1.0 / (np.sqrt(np.maximum(d2.numpy().reshape(len(dense), k), 0.0)) + _EPS)
+    tree = tree or _tree(coarse)
+    idx, d2 = _query(tree, dense, k)
+    recip = 1.0 / (np.sqrt(np.maximum(d2.astype(np.float64), 0.0)) + _EPS)
     weight = (recip / recip.sum(axis=1, keepdims=True)).astype(np.float32)
     if k < 3:
         idx = np.concatenate([idx, np.repeat(idx[:, :1], 3 - k, axis=1)], axis=1)
@@ -190,15 +189,12 @@ def three_nn(dense: np.ndarray, coarse: np.ndarray,
     return idx, weight
 
 
-def knn(points: np.ndarray, queries: np.ndarray, k: int,
-        nns: o3c.nns.NearestNeighborSearch | None = None) -> np.ndarray:
+def knn(points: np.ndarray, queries: np.ndarray, k: int, tree: KDTree | None = None) -> np.ndarray:
     """``(Q, k)`` int64: the ``k`` nearest ``points`` of every query, nearest first (``k > N``: the
     ``N`` found, repeated cyclically)."""
     kk = min(k, len(points))
-    nns = nns or _nns(points)
-    nns.knn_index()
-    idx, _ = nns.knn_search(_o3c(queries), kk)
-    idx = idx.numpy().astype(np.int64).reshape(len(queries), kk)  # a copy: no Open3D memory outlives the call
+    tree = tree or _tree(points)
+    idx, _ = _query(tree, queries, kk)
     if kk < k:
         idx = idx[:, np.resize(np.arange(kk), k)]
     return idx
@@ -209,10 +205,10 @@ def knn(points: np.ndarray, queries: np.ndarray, k: int,
 
 
 def cube_neighbours(xyz: np.ndarray, config: ModelConfig,
-                    nns: o3c.nns.NearestNeighborSearch | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    tree: KDTree | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(cube_idx (Ns^3, Kc), grid_min (3,), cube_size (3,))`` of a block."""
     grid_min, cube_size = cube_grid(xyz, config.num_cubes)
-    idx = knn(xyz, cube_centres(grid_min, cube_size, config.num_cubes), config.cube_neighbours, nns)
+    idx = knn(xyz, cube_centres(grid_min, cube_size, config.num_cubes), config.cube_neighbours, tree)
     return idx, grid_min, cube_size
 
 
@@ -225,24 +221,24 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig) -> Neighbourhoo
     group_idx: list[np.ndarray] = []
     interp_idx: list[np.ndarray] = []
     interp_weight: list[np.ndarray] = []
-    nns0 = _nns(xyz)
+    tree0 = _tree(xyz)
     if config.backbone == "pointnet2":
         spec = config.pointnet2
-        prev, prev_nns = xyz, nns0
+        prev, prev_tree = xyz, tree0
         for num, radius, k in zip(spec.npoints, spec.radii, spec.nsamples):
             centres = prev[farthest_point_sample(prev, num)]
-            group_idx.append(ball_query(prev, centres, radius, k, prev_nns))
-            centre_nns = _nns(centres)
-            i3, w3 = three_nn(prev, centres, centre_nns)
+            group_idx.append(ball_query(prev, centres, radius, k, prev_tree))
+            centre_tree = _tree(centres)
+            i3, w3 = three_nn(prev, centres, centre_tree)
             interp_idx.append(i3)
             interp_weight.append(w3)
             level_xyz.append(centres)
-            prev, prev_nns = centres, centre_nns
+            prev, prev_tree = centres, centre_tree
     if config.paradigm == "embed":  # no cube score head: no cube neighbours (an empty (0, Kc) table)
         grid_min, cube_size = cube_grid(xyz, config.num_cubes)
         cube_idx = np.zeros((0, config.cube_neighbours), np.int64)
     else:
-        cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, nns0)
+        cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, tree0)
 
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a))[None]

@@ -68,6 +68,7 @@ def block_config_for(config: "ModelConfig") -> "BlockConfig":
         block_size=config.block_size,
         stride=config.block_stride,
         num_points=config.points_per_block,
+        voxel_size=config.voxel_size,
         use_rgb="r" in names,
         use_normalized_xyz="x_norm" in names,
     )

@@ -3,16 +3,18 @@ block merging → labels on every original point, in the original order.
 
 The network sees the scan thinned to one point per ``voxel_size`` cube (the first point of each
 cube, in file order), so the cost grows with the scanned area, not with the raw point count; the
-labels of each kept point go back to every point of its cube. The model config has no voxel
-size yet, so :class:`SegmentOptions` holds it; the default is ``block_size / 50`` (2 cm for the
-usual 1 m blocks): a flat 1 m x 1 m patch then holds 2500 voxels, about what a 4096-point network
-input samples from a training column, so thinning changes the density the network sees little.
+labels of each kept point go back to every point of its cube. The voxel size is the model's
+(``BlockConfig.voxel_size``, 4 cm by default; scaled with ``--block-size``), or ``--voxel-size``.
+4 cm rather than a finer 2 cm because it was both faster and more accurate for the shipped model
+(docs/BENCHMARKS.md, "Voxel size"): a 1 m column then fits one 4096-point sample, where 2 cm
+splits dense columns into several sparser samples whose partial instances merging must rejoin.
 Points with non-finite coordinates are in no block and stay unlabelled (instance 0, semantic -1,
 score 0). ``min_points`` counts thinned points (voxels), as the network saw them.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
@@ -30,7 +32,6 @@ if TYPE_CHECKING:
 
 Progress = Callable[[int, int], None]
 
-VOXELS_PER_BLOCK = 50  # default voxel size = block_size / this
 MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) is a unit mistake
 UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
 
@@ -38,9 +39,12 @@ UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or c
 @dataclass(frozen=True)
 class SegmentOptions:
     """Inference settings; ``None`` means the model's own default (block size, stride, score
-    threshold, NMS IoU, minimum instance size) or, for ``voxel_size``, ``block_size / 50``.
+    threshold, NMS IoU, minimum instance size, voxel size; the model's voxel size scales with
+    ``block_size`` when that is overridden).
     ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
-    the input's own coordinates."""
+    the input's own coordinates. ``prefetch_workers`` processes compute the neighbourhoods of the
+    next batches while the network runs (:mod:`.prefetch`; same outputs); ``None``: one where the
+    machine has two cores or more."""
 
     block_size: float | None = None
     stride: float | None = None
@@ -51,6 +55,7 @@ class SegmentOptions:
     merge_voxel_size: float = 0.05
     merge_overlap: float = 0.2
     batch_size: int = 2
+    prefetch_workers: int | None = None
     seed: int = 0
     scale: float = 1.0
 
@@ -69,6 +74,8 @@ class SegmentOptions:
             raise UsageError(f"--scale must be a positive number, got {self.scale}")
         if self.batch_size < 1:
             raise UsageError(f"batch size must be at least 1, got {self.batch_size}")
+        if self.prefetch_workers is not None and self.prefetch_workers < 0:
+            raise UsageError(f"prefetch workers must be >= 0, got {self.prefetch_workers}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -106,7 +113,14 @@ class SegmentOptions:
     def voxel(self, model: Model) -> float:
         if self.voxel_size is not None:
             return float(self.voxel_size)
-        return self.block_config(model).block_size / VOXELS_PER_BLOCK
+        blocks = model.blocks
+        return blocks.voxel_size * self.block_config(model).block_size / blocks.block_size
+
+    def workers_ahead(self) -> int:
+        """Neighbourhood prefetch processes to use (``prefetch_workers``, or one on 2+ cores)."""
+        if self.prefetch_workers is not None:
+            return self.prefetch_workers
+        return 1 if (os.cpu_count() or 1) >= 2 else 0
 
     def min_instance_points(self, model: Model) -> int:
         return int(model.config.min_points if self.min_points is None else self.min_points)
@@ -164,8 +178,8 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
 
     from icm3d_cli.data.blocks import tile
     from icm3d_cli.model.decode import DecodeSettings, decode_block
-    from icm3d_cli.model.neighbours import compute_batch
     from icm3d_cli.model.network import infer
+    from icm3d_cli.pipeline.prefetch import input_batches
 
     blocks = options.block_config(model)
     overrides = {k: v for k, v in (("score_threshold", options.score_threshold), ("nms_iou", options.nms_iou),
@@ -180,11 +194,14 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
         progress(0, total)
     done = 0
     cpu = model.device.type == "cpu"
-    for span, xyz, features in tiling.batches(options.batch_size):
+    batches = input_batches(tiling, model.config, options.batch_size, options.workers_ahead())
+    while True:
         t0 = time.perf_counter()
-        nb = compute_batch(list(xyz), model.config)
+        batch = next(batches, None)
+        if batch is None:
+            break
+        span, feats, nb = batch.span, batch.features, batch.neighbourhoods
         t1 = time.perf_counter()
-        feats = torch.from_numpy(features)
         if not cpu:
             feats, nb = feats.to(model.device), nb.to(model.device)
         pred = infer(model.network, feats, nb, model.precision)
@@ -196,7 +213,7 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
             instances = decode_block(pred.select(i), settings, model.config.num_cubes)
             yield BlockPrediction.from_instances(tiling.indices[s], instances, sem[i])
         t3 = time.perf_counter()
-        timings["neighbourhoods"] += t1 - t0
+        timings["neighbourhoods"] += t1 - t0  # computing the inputs, or waiting for a prefetch worker
         timings["network"] += t2 - t1
         timings["decode"] += t3 - t2
         done += span.stop - span.start
@@ -211,7 +228,9 @@ def _to_cpu(pred):
 def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOptions(),
                  progress: Progress | None = None) -> tuple[Segmentation, dict[str, float]]:
     """Instances and classes for every point of ``scan``; returns the segmentation and the
-    seconds spent per stage (and the number of blocks, ``blocks``, and thinned points, ``kept``)."""
+    seconds spent per stage in this process (``neighbourhoods``: computing the network inputs, or
+    waiting for them with prefetch workers), the number of blocks, ``blocks``, and of thinned
+    points, ``kept``."""
     timings = {"thin": 0.0, "tile": 0.0, "neighbourhoods": 0.0, "network": 0.0, "decode": 0.0, "merge": 0.0,
                "blocks": 0.0, "kept": 0.0}
     n = scan.num_points

@@ -333,7 +333,8 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
                              initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
         pending = {}
         for job in jobs:
-            pending[pool.submit(_worker_run, job, options, batch)] = job
+            # files already fill the cores: no neighbourhood workers of their own
+            pending[pool.submit(_worker_run, job, replace(options, prefetch_workers=0), batch)] = job
         started: set[int] = set()
         try:
             while pending:
