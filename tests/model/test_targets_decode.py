@@ -177,6 +177,9 @@ def test_nms_helpers_against_loops():
         masks = torch.from_numpy(np.random.default_rng(seed).random((50, 300)) > rng.uniform(0.3, 0.9))
         for threshold in (0.1, 0.3, 0.6):
             assert greedy_nms_masks(masks, threshold).tolist() == greedy_nms(mask_iou(masks).numpy(), threshold).tolist()
+        # ranked through ``order`` instead of reordered: positions in the ranking, as on reordered masks
+        order = torch.from_numpy(np.random.default_rng(seed + 100).permutation(50))
+        assert greedy_nms_masks(masks, 0.3, order).tolist() == greedy_nms(mask_iou(masks[order]).numpy(), 0.3).tolist()
     dup = np.array([[1.0, 1.0], [1.0, 1.0]])
     keep_m, decayed = matrix_nms(dup, np.array([0.9, 0.8]), 0.1)
     assert keep_m.tolist() == [0] and decayed[1] == pytest.approx(0.0)

@@ -120,18 +120,21 @@ def greedy_nms(iou: np.ndarray, threshold: float) -> np.ndarray:
     return np.asarray(keep, dtype=np.int64)
 
 
-def greedy_nms_masks(binary: torch.Tensor, threshold: float) -> np.ndarray:
-    """:func:`greedy_nms` of ranked binary masks ``(M, N)`` without the ``(M, M)`` IoU matrix: only
-    the rows of kept masks are computed (K x M x N work instead of M x M x N; K, the kept masks,
-    is a few per block while M can be hundreds). Same result: 0/1 sums are exact in float32."""
+def greedy_nms_masks(binary: torch.Tensor, threshold: float, order: torch.Tensor | None = None) -> np.ndarray:
+    """:func:`greedy_nms` of binary masks ``(M, N)`` ranked by ``order`` (default: as given, best
+    first), without the ``(M, M)`` IoU matrix: only the rows of kept masks are computed (K x M x N
+    work instead of M x M x N; K, the kept masks, is a few per block while M can be hundreds), and
+    the masks are never copied into ranked order. Returns positions in the ranking. Same result:
+    0/1 sums are exact in float32."""
     m = binary.float()
     count = m.sum(1)
+    ranked = range(len(m)) if order is None else order.tolist()
     suppressed = torch.zeros(len(m), dtype=torch.bool)
     keep = []
-    for i in range(len(m)):
+    for rank, i in enumerate(ranked):
         if suppressed[i]:
             continue
-        keep.append(i)
+        keep.append(rank)
         inter = m @ m[i]
         suppressed |= inter / (count + count[i] - inter).clamp(min=1.0) > threshold
     return np.asarray(keep, dtype=np.int64)
@@ -193,19 +196,18 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) 
     big = torch.nonzero(count >= settings.min_points).squeeze(1)
     if big.numel() == 0:
         return []
-    cubes, soft, binary, count = cubes[big], soft[big], binary[big], count[big]
+    if big.numel() < len(cubes):
+        cubes, soft, binary, count = cubes[big], soft[big], binary[big], count[big]
     maskness = (soft * binary).sum(1) / count
     inst_score = score[cubes] * maskness
     order = torch.argsort(inst_score, descending=True, stable=True)
-    cubes, soft, binary, inst_score = cubes[order], soft[order], binary[order], inst_score[order]
-    scores_np = inst_score.numpy()
+    scores_np = inst_score[order].numpy()  # ranked
     if settings.nms == "matrix":
-        keep, decayed = matrix_nms(mask_iou(binary).numpy(), scores_np, settings.matrix_keep)
-        scores_np = decayed
+        keep, scores_np = matrix_nms(mask_iou(binary[order]).numpy(), scores_np, settings.matrix_keep)
     else:
-        keep = greedy_nms_masks(binary, settings.nms_iou)
-    keep_t = torch.from_numpy(keep)
-    kept_soft = torch.where(binary[keep_t], soft[keep_t], torch.full((), -1.0))  # (K, N)
+        keep = greedy_nms_masks(binary, settings.nms_iou, order)
+    rows = order[torch.from_numpy(keep)]  # kept masks, ranked, as rows of soft / binary
+    kept_soft = torch.where(binary[rows], soft[rows], torch.full((), -1.0))  # (K, N)
     best_val, best = kept_soft.max(dim=0)
     owner = torch.where(best_val >= 0, best, torch.full_like(best, -1)).numpy()
     sem_class = pred.sem_prob.argmax(dim=-1).numpy()
@@ -218,7 +220,7 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) 
         if len(pts) < settings.min_points:
             continue
         class_id = int(np.bincount(sem_class[pts], minlength=num_classes).argmax())
-        out.append(BlockInstance(points=pts.astype(np.int64), class_id=class_id, score=float(scores_np[k]), cube=int(cubes[k])))
+        out.append(BlockInstance(points=pts.astype(np.int64), class_id=class_id, score=float(scores_np[k]), cube=int(cubes[rows[j]])))
     out.sort(key=lambda inst: -inst.score)
     return out
 

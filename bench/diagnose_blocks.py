@@ -1,0 +1,133 @@
+"""Which head limits a model? Block-level recall with oracle parts swapped in (not a test).
+
+    .venv/bin/python bench/diagnose_blocks.py --model models/indoor-synthetic \
+        --data synthetic:indoor:2 --synthetic-seed 9000 [--blocks 25] [--json out.json]
+    .venv/bin/python bench/diagnose_blocks.py --model models/scannet-dev \
+        --data scannet:../shared/data/scannet50k --rooms scene0006,scene0007
+
+From every scan it samples ``--blocks`` training-style blocks (no augmentation; stuff classes are
+background, as in training), runs the network, builds the ground-truth targets of the block and
+decodes four variants with the model's decode settings:
+
+- ``predicted``: the network's outputs (what segment decodes, block by block);
+- ``oracle scores``: the cube scores replaced by the targets (the right cubes, predicted masks);
+- ``oracle masks``: the project maps replaced by the targets (predicted scores, perfect masks);
+- ``oracle both``: both replaced (a check of targets + decoder: should be close to 1).
+
+For each it prints recall (ground-truth instances of at least ``min_points`` points matched by a
+decoded instance at IoU >= 0.5) and precision (decoded instances that match one), plus the
+per-point semantic accuracy and the mean predicted score at positive cubes against the mean of
+the 20 highest negative cubes. A low ``oracle scores`` recall says the category (mask) branch
+limits the model; a low ``oracle masks`` recall says the cube score head does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+VARIANTS = ("predicted", "oracle scores", "oracle masks", "oracle both")
+
+
+def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) -> tuple[int, int]:
+    """``(matched truths, matched decoded)`` at IoU >= ``iou``; each decoded instance matches at
+    most one truth (its best), index arrays of one block."""
+    if not truth or not decoded:
+        return 0, 0
+    n = int(max(max(t.max() for t in truth), max(d.max() for d in decoded))) + 1
+    t = np.zeros((len(truth), n), bool)
+    d = np.zeros((len(decoded), n), bool)
+    for i, idx in enumerate(truth):
+        t[i, idx] = True
+    for j, idx in enumerate(decoded):
+        d[j, idx] = True
+    inter = t.astype(np.int32) @ d.T.astype(np.int32)
+    union = t.sum(1)[:, None] + d.sum(1)[None, :] - inter
+    ious = inter / np.maximum(union, 1)
+    best = ious.argmax(axis=1)
+    hit = ious[np.arange(len(truth)), best] >= iou
+    return int(hit.sum()), len(set(best[hit].tolist()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--synthetic-seed", type=int, default=9000)
+    ap.add_argument("--rooms", default="")
+    ap.add_argument("--blocks", type=int, default=25, help="blocks sampled per scan")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+
+    import torch
+
+    from icm3d_cli.data.blocks import NO_AUGMENT, BlockSampler
+    from icm3d_cli.data.datasets import open_dataset
+    from icm3d_cli.model.decode import DecodeSettings, decode_block
+    from icm3d_cli.model.neighbours import compute_neighbourhoods
+    from icm3d_cli.model.network import infer
+    from icm3d_cli.model.targets import build_targets
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.train_data import training_scan
+
+    torch.set_num_threads(1)
+    model = open_model(args.model)
+    if model.config.paradigm != "project":
+        raise SystemExit("diagnose_blocks: only project-paradigm models have project maps to swap")
+    data = open_dataset(args.data, seed=args.synthetic_seed)
+    rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
+    settings = DecodeSettings.from_config(model.config)
+    counts = {v: np.zeros(4, np.int64) for v in VARIANTS}  # truths, matched truths, decoded, matched decoded
+    sem_hits = sem_total = 0
+    pos_scores, top_neg_scores = [], []
+    rng = np.random.default_rng(0)
+    for ref in data.scenes_in(rooms):
+        scan = training_scan(ref.load(), data.stuff, False)
+        sampler = BlockSampler(scan, model.blocks, NO_AUGMENT)
+        for _ in range(args.blocks):
+            block = sampler.sample(rng)
+            nb = compute_neighbourhoods(block.xyz, model.config)
+            pred = infer(model.network, torch.from_numpy(block.features)[None], nb).select(0)
+            target = build_targets(block.xyz, block.instance, block.semantic, model.config)
+            truth = [np.flatnonzero(block.instance == i) for i in target.instance_ids]
+            truth = [t for t in truth if len(t) >= settings.min_points]
+            score = pred.cube_score.numpy()
+            positive = target.score.numpy() > 0.5
+            if positive.any():
+                pos_scores.append(float(score[positive].mean()))
+            top_neg_scores.append(float(np.sort(score[~positive])[-20:].mean()))
+            labelled = block.semantic >= 0
+            sem_hits += int((pred.sem_prob.argmax(-1).numpy()[labelled] == block.semantic[labelled]).sum())
+            sem_total += int(labelled.sum())
+            variants = {
+                "predicted": pred,
+                "oracle scores": dataclasses.replace(pred, cube_score=target.score.float()),
+                "oracle masks": dataclasses.replace(pred, proj=target.proj.float()),
+                "oracle both": dataclasses.replace(pred, cube_score=target.score.float(), proj=target.proj.float()),
+            }
+            for name, variant in variants.items():
+                decoded = [i.points for i in decode_block(variant, settings, model.config.num_cubes)]
+                hit_truth, hit_decoded = match(truth, decoded)
+                counts[name] += (len(truth), hit_truth, len(decoded), hit_decoded)
+    rows = {}
+    print(f"{args.model} on {args.data} {args.rooms}: {counts['predicted'][0]} ground-truth instances")
+    print("| variant | recall @0.5 | precision @0.5 | decoded |")
+    print("|---|---|---|---|")
+    for name, (t, ht, d, hd) in counts.items():
+        rows[name] = {"truths": int(t), "recall": ht / max(t, 1), "decoded": int(d), "precision": hd / max(d, 1)}
+        print(f"| {name} | {100 * rows[name]['recall']:.1f} | {100 * rows[name]['precision']:.1f} | {d} |")
+    extra = {"semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
+             "score_top20_negative_cubes": float(np.mean(top_neg_scores))}
+    print("semantic accuracy {:.1f} %, mean score at positive cubes {:.2f}, top-20 negative cubes {:.2f}".format(
+        100 * extra["semantic_accuracy"], extra["score_at_positive_cubes"], extra["score_top20_negative_cubes"]))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"model": args.model, "data": args.data, "rooms": rooms, "blocks_per_scan": args.blocks,
+                       "variants": rows, **extra}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
