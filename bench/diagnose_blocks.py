@@ -14,10 +14,12 @@ decodes four variants with the model's decode settings:
 - ``oracle masks``: the project maps replaced by the targets (predicted scores, perfect masks);
 - ``oracle both``: both replaced (a check of targets + decoder: should be close to 1).
 
+With ``--mask-thresholds`` the oracle-scores variant is also decoded at those mask thresholds.
 For each it prints recall (ground-truth instances of at least ``min_points`` points matched by a
 decoded instance at IoU >= 0.5) and precision (decoded instances that match one), plus the
-per-point semantic accuracy and the mean predicted score at positive cubes against the mean of
-the 20 highest negative cubes. A low ``oracle scores`` recall says the category (mask) branch
+per-point semantic accuracy, the mean predicted score at positive cubes against the mean of
+the 20 highest negative cubes, and per axis the mean projection value (the maximum over the
+instance's positive columns) of an instance's own points and of the block's other points. A low ``oracle scores`` recall says the category (mask) branch
 limits the model; a low ``oracle masks`` recall says the cube score head does.
 """
 
@@ -59,8 +61,10 @@ def main() -> None:
     ap.add_argument("--synthetic-seed", type=int, default=9000)
     ap.add_argument("--rooms", default="")
     ap.add_argument("--blocks", type=int, default=25, help="blocks sampled per scan")
+    ap.add_argument("--mask-thresholds", default="", help="e.g. 0.3,0.15: oracle-scores recall at these too")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    thresholds = [float(t) for t in args.mask_thresholds.split(",") if t]
 
     import torch
 
@@ -80,7 +84,9 @@ def main() -> None:
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     settings = DecodeSettings.from_config(model.config)
-    counts = {v: np.zeros(4, np.int64) for v in VARIANTS}  # truths, matched truths, decoded, matched decoded
+    names = list(VARIANTS) + [f"oracle scores, mask > {t:g}" for t in thresholds]
+    counts = {v: np.zeros(4, np.int64) for v in names}
+    axis_inside, axis_outside = [], []  # truths, matched truths, decoded, matched decoded
     sem_hits = sem_total = 0
     pos_scores, top_neg_scores = [], []
     rng = np.random.default_rng(0)
@@ -108,8 +114,19 @@ def main() -> None:
                 "oracle masks": dataclasses.replace(pred, proj=target.proj.float()),
                 "oracle both": dataclasses.replace(pred, cube_score=target.score.float(), proj=target.proj.float()),
             }
-            for name, variant in variants.items():
-                decoded = [i.points for i in decode_block(variant, settings, model.config.num_cubes)]
+            proj = pred.proj.numpy()  # (N, 3, Ns)
+            for k, iid in enumerate(target.instance_ids):
+                inside = block.instance == iid
+                if inside.sum() < settings.min_points or inside.all():
+                    continue
+                peak = np.stack([proj[:, ax, target.cube_lo[k][ax] : target.cube_hi[k][ax] + 1].max(axis=1) for ax in range(3)])
+                axis_inside.append(peak[:, inside].mean(axis=1))
+                axis_outside.append(peak[:, ~inside].mean(axis=1))
+            runs = [(name, variant, settings) for name, variant in variants.items()]
+            runs += [(f"oracle scores, mask > {t:g}", variants["oracle scores"], dataclasses.replace(settings, mask_threshold=t))
+                     for t in thresholds]
+            for name, variant, decode_settings in runs:
+                decoded = [i.points for i in decode_block(variant, decode_settings, model.config.num_cubes)]
                 hit_truth, hit_decoded = match(truth, decoded)
                 counts[name] += (len(truth), hit_truth, len(decoded), hit_decoded)
     rows = {}
@@ -120,9 +137,13 @@ def main() -> None:
         rows[name] = {"truths": int(t), "recall": ht / max(t, 1), "decoded": int(d), "precision": hd / max(d, 1)}
         print(f"| {name} | {100 * rows[name]['recall']:.1f} | {100 * rows[name]['precision']:.1f} | {d} |")
     extra = {"semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
-             "score_top20_negative_cubes": float(np.mean(top_neg_scores))}
+             "score_top20_negative_cubes": float(np.mean(top_neg_scores)),
+             "projection_inside_xyz": np.mean(axis_inside, axis=0).tolist(),
+             "projection_outside_xyz": np.mean(axis_outside, axis=0).tolist()}
     print("semantic accuracy {:.1f} %, mean score at positive cubes {:.2f}, top-20 negative cubes {:.2f}".format(
         100 * extra["semantic_accuracy"], extra["score_at_positive_cubes"], extra["score_top20_negative_cubes"]))
+    print("projection at the instance's positive columns, x y z: own points {}, other points {}".format(
+        " ".join(f"{v:.2f}" for v in extra["projection_inside_xyz"]), " ".join(f"{v:.2f}" for v in extra["projection_outside_xyz"])))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"model": args.model, "data": args.data, "rooms": rooms, "blocks_per_scan": args.blocks,

@@ -75,7 +75,7 @@ class SegmentOptions:
         if self.batch_size < 1:
             raise UsageError(f"batch size must be at least 1, got {self.batch_size}")
         if self.prefetch_workers is not None and self.prefetch_workers < 0:
-            raise UsageError(f"prefetch workers must be >= 0, got {self.prefetch_workers}")
+            raise UsageError(f"--prefetch must be >= 0, got {self.prefetch_workers}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
