@@ -182,6 +182,8 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
     assert run("segment", src, "-m", model, "--workers", "0").exit_code == 2
     assert run("segment", src, "-m", model, "--score-threshold", "2").exit_code == 2
     assert run("segment", src, "-m", model, "--precision", "fp8").exit_code == 2
+    bad_prefetch = run("segment", src, "-m", model, "--prefetch", "-1")
+    assert bad_prefetch.exit_code == 2 and "--prefetch" in bad_prefetch.stderr
     assert run("segment", src, "-m", tmp_path / "nomodel").exit_code == 4
     assert list(tmp_path.glob("*.icm3d.*")) == []
     scan = read_scan(src)
