@@ -1,17 +1,22 @@
 """Per-block timings of the ICM-3D model on this CPU (not a test; prints a table).
 
-    .venv/bin/python bench/bench_block.py [--points 4096] [--repeat 30] [--threads 2] [--no-memory]
+    .venv/bin/python bench/bench_block.py [--points 4096] [--repeat 30] [--threads 2] [--no-memory] [--glibc-malloc]
 
 For one synthetic block (a 1 m x 1 m column: floor, a wall, a few boxes) it times, in milliseconds
 (median and min over ``--repeat`` runs; the machine may be shared, so the min is the steadier figure):
 
-- neighbourhoods: FPS, ball queries, 3-NN, cube-centre kNN (compiled: Open3D), and the naive
-  pure-torch version (cdist/topk, Python-loop FPS);
+- neighbourhoods: FPS (Open3D), ball queries, 3-NN, cube-centre kNN (pykdtree; the cube kNN
+  also with Open3D's core search for comparison), and the naive pure-torch version (cdist/topk,
+  Python-loop FPS);
 - backbone, each head, and the whole network: BatchNorm-folded fp32, folded bf16 (pure bf16
   weights), unfolded eval fp32, and the naive textbook forward (explicit grouping, gathered means);
 - decode of oracle-like predictions (a few dozen candidates) and of a confused model (500 cap);
 - totals per block: neighbourhoods + network + project heads (fp32 and bf16), flatten, naive;
-- peak memory above the set-up, per pipeline (each run in a forked child, ``ru_maxrss``).
+- peak memory above the set-up, per pipeline (each run in a forked child, ``ru_maxrss``);
+- minor page faults per network forward.
+
+Like the ``icm3d`` command it first applies :func:`icm3d_cli.allocator.keep_freed_memory` (glibc
+keeps freed blocks for reuse); ``--glibc-malloc`` leaves glibc's defaults, for comparison.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from icm3d_cli.allocator import keep_freed_memory  # noqa: E402
 from icm3d_cli.model import neighbours as nbm  # noqa: E402
 from icm3d_cli.model import reference as ref  # noqa: E402
 from icm3d_cli.model.config import ModelConfig  # noqa: E402
@@ -66,6 +72,16 @@ def synthetic_block(n: int, seed: int = 0):
     rgb = rng.random((n, 3)).astype(np.float32)
     feats = np.c_[xyz - xyz.mean(0), rgb, xyz / np.array([10.0, 10.0, 3.0])].astype(np.float32)
     return xyz, feats, np.concatenate(inst).astype(np.int64), np.concatenate(sem).astype(np.int64)
+
+
+def open3d_knn(points: np.ndarray, queries: np.ndarray, k: int) -> np.ndarray:
+    """The cube kNN with Open3D's core search (what neighbours.py used before pykdtree)."""
+    import open3d.core as o3c
+
+    nns = o3c.nns.NearestNeighborSearch(o3c.Tensor.from_numpy(np.ascontiguousarray(points, np.float32)))
+    nns.knn_index()
+    idx, _ = nns.knn_search(o3c.Tensor.from_numpy(np.ascontiguousarray(queries, np.float32)), k)
+    return idx.numpy().astype(np.int64)
 
 
 def timeit(fn, repeat: int) -> tuple[float, float]:
@@ -162,7 +178,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-memory", action="store_true")
     ap.add_argument("--memory-case", help=argparse.SUPPRESS)
+    ap.add_argument("--glibc-malloc", action="store_true", help="keep glibc's malloc defaults (the CLI changes them)")
     args = ap.parse_args()
+    tuned = False if args.glibc_malloc else keep_freed_memory()
     torch.set_num_threads(args.threads)
     if args.memory_case:
         print(f"{memory_case(args.memory_case, args.points):.1f}")
@@ -170,7 +188,8 @@ def main() -> None:
     torch.manual_seed(0)
     r = args.repeat
 
-    print(f"# bench_block: {args.points} points per block, torch {torch.__version__}, {args.threads} threads")
+    print(f"# bench_block: {args.points} points per block, torch {torch.__version__}, {args.threads} threads, "
+          f"malloc: {'freed memory kept (as icm3d)' if tuned else 'glibc defaults'}")
     print(f"# {load()}")
     xyz, feats_np, instance, semantic = synthetic_block(args.points)
     configs = {p: ModelConfig(paradigm=p, points_per_block=args.points) for p in ("project", "flatten")}
@@ -193,6 +212,7 @@ def main() -> None:
     add("nb: 3-NN interpolation (4 levels)", lambda: [nbm.three_nn(levels[i], levels[i + 1]) for i in range(4)])
     centres = cube_centres(*cube_grid(xyz, config.num_cubes), config.num_cubes)
     add("nb: cube-centre 32-NN (8000 cubes)", lambda: nbm.knn(xyz, centres, config.cube_neighbours))
+    add("nb: cube-centre 32-NN, Open3D core search (comparison)", lambda: open3d_knn(xyz, centres, config.cube_neighbours))
     nb_fast = add("neighbourhoods (compiled, total)", lambda: nbm.compute_neighbourhoods(xyz, config))
     nb_naive = add("neighbourhoods (naive torch cdist/topk)", lambda: ref.neighbourhoods_naive(xyz, config), max(3, r // 10))
 
@@ -215,6 +235,11 @@ def main() -> None:
             add(f"head semantic ({prec})", lambda: net.semantic(pf))
         totals[prec] = {p: add(f"network {p} ({prec}, folded, + sigmoid/softmax)", lambda n=n: infer(n, feats, nb))
                         for p, n in by_paradigm.items()}
+    project = nets["fp32"]["project"]
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(10):
+        infer(project, feats, nb)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 10
     nb2 = nbm.stack_neighbourhoods([nb, nb])
     f2 = torch.cat([feats, feats])
     med2, min2 = timeit(lambda: infer(nets["fp32"]["project"], f2, nb2), r)
@@ -256,6 +281,7 @@ def main() -> None:
         print(f"{label.ljust(width)}{nb_fast[0] + net_t[0]:11.2f}{nb_fast[1] + net_t[1]:9.2f}")
     print(f"{'naive pure torch (cdist/topk + textbook net)'.ljust(width)}{nb_naive[0] + naive_net[0]:11.2f}{nb_naive[1] + naive_net[1]:9.2f}")
     print(f"{'decode, oracle-like (target <= 20 ms)'.ljust(width)}{dec[0]:11.2f}{dec[1]:9.2f}")
+    print(f"\nminor page faults per fp32 project forward (batch 1): {faults:.0f}")
 
     if not args.no_memory:
         print(f"\n{'peak memory above set-up, fresh process per row'.ljust(width)}{'MiB':>11}")

@@ -8,8 +8,8 @@
 ``segment`` keeps the order of the points; points with non-finite coordinates get instance 0,
 semantic -1, score 0. Options are those of :class:`~icm3d_cli.pipeline.segment.SegmentOptions`
 (``score_threshold``, ``nms_iou``, ``min_points``, ``block_size``, ``stride``, ``voxel_size``,
-``scale``...). Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses (``ModelError`` for a
-bad model folder, ``InputError`` for bad data, ``UsageError`` for bad options).
+``scale``, ``prefetch_workers``...). Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
+(``ModelError`` for a bad model folder, ``InputError`` for bad data, ``UsageError`` for bad options).
 """
 
 from __future__ import annotations

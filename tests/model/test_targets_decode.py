@@ -176,7 +176,9 @@ def test_nms_helpers_against_loops():
     for seed in range(20):  # the row-by-row version keeps exactly what the matrix version keeps
         masks = torch.from_numpy(np.random.default_rng(seed).random((50, 300)) > rng.uniform(0.3, 0.9))
         for threshold in (0.1, 0.3, 0.6):
-            assert greedy_nms_masks(masks, threshold).tolist() == greedy_nms(mask_iou(masks).numpy(), threshold).tolist()
+            want = greedy_nms(mask_iou(masks).numpy(), threshold).tolist()
+            for chunk in (1, 7, 32, 64):  # rows computed a chunk at a time: any chunk, same result
+                assert greedy_nms_masks(masks, threshold, chunk=chunk).tolist() == want
         # ranked through ``order`` instead of reordered: positions in the ranking, as on reordered masks
         order = torch.from_numpy(np.random.default_rng(seed + 100).permutation(50))
         assert greedy_nms_masks(masks, 0.3, order).tolist() == greedy_nms(mask_iou(masks[order]).numpy(), 0.3).tolist()

@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 
 from icm3d_cli import __version__
+from icm3d_cli.allocator import keep_freed_memory
 from icm3d_cli.cli import console
 from icm3d_cli.cli.console import EXIT_CODES_HELP
 from icm3d_cli.cli.convert import convert
@@ -59,4 +60,7 @@ def main() -> None:
     # Before torch loads: OpenMP threads that spin while waiting make torch many times slower as
     # soon as another process uses the cores (measured: 1M points in 152 s instead of 30 s).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # glibc would hand each forward's multi-MB buffers back to the system and page-fault them in
+    # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
+    keep_freed_memory()
     app()

@@ -77,7 +77,7 @@ def segment(
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
-    prefetch: Annotated[int | None, typer.Option("--prefetch", help="Processes computing the next blocks' neighbourhoods while the network runs (default: 1 on a machine with 2+ cores; 0 inside --workers pools).")] = None,
+    prefetch: Annotated[int, typer.Option("--prefetch", help="Processes computing the next blocks' neighbourhoods while the network runs (try 1 on a machine with spare cores; ignored with --workers > 1).")] = 0,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
     precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,

@@ -120,23 +120,40 @@ def greedy_nms(iou: np.ndarray, threshold: float) -> np.ndarray:
     return np.asarray(keep, dtype=np.int64)
 
 
-def greedy_nms_masks(binary: torch.Tensor, threshold: float, order: torch.Tensor | None = None) -> np.ndarray:
+NMS_CHUNK = 32  # IoU rows computed per matmul in greedy_nms_masks
+
+
+def greedy_nms_masks(binary: torch.Tensor, threshold: float, order: torch.Tensor | None = None,
+                     chunk: int = NMS_CHUNK) -> np.ndarray:
     """:func:`greedy_nms` of binary masks ``(M, N)`` ranked by ``order`` (default: as given, best
-    first), without the ``(M, M)`` IoU matrix: only the rows of kept masks are computed (K x M x N
-    work instead of M x M x N; K, the kept masks, is a few per block while M can be hundreds), and
-    the masks are never copied into ranked order. Returns positions in the ranking. Same result:
-    0/1 sums are exact in float32."""
+    first), without the ``(M, M)`` IoU matrix and without copying the masks into ranked order.
+    IoU rows are computed ``chunk`` at a time, for the next masks in rank order that are not yet
+    suppressed (one matmul each), and applied greedily in rank order: a typical block (a few kept
+    masks among hundreds) computes a chunk or two of rows instead of all M, and a confused model
+    that keeps hundreds pays matmuls rather than one matrix-vector product per kept mask. Returns
+    positions in the ranking; the same result as the full matrix (0/1 sums are exact in float32)."""
     m = binary.float()
+    total = len(m)
     count = m.sum(1)
-    ranked = range(len(m)) if order is None else order.tolist()
-    suppressed = torch.zeros(len(m), dtype=torch.bool)
-    keep = []
-    for rank, i in enumerate(ranked):
-        if suppressed[i]:
-            continue
-        keep.append(rank)
-        inter = m @ m[i]
-        suppressed |= inter / (count + count[i] - inter).clamp(min=1.0) > threshold
+    ranked = torch.arange(total) if order is None else order
+    rank_of = torch.empty(total, dtype=torch.long)
+    rank_of[ranked] = torch.arange(total)
+    suppressed = torch.zeros(total, dtype=torch.bool)
+    keep: list[int] = []
+    start = 0
+    while start < total:
+        rest = ranked[start:]
+        alive = rest[~suppressed[rest]][:chunk]
+        if alive.numel() == 0:
+            break
+        inter = m.index_select(0, alive) @ m.T  # (c, M)
+        over = inter / (count[alive, None] + count[None, :] - inter).clamp(min=1.0) > threshold
+        for row, i in enumerate(alive.tolist()):
+            if suppressed[i]:
+                continue
+            keep.append(int(rank_of[i]))
+            suppressed |= over[row]
+        start = int(rank_of[alive[-1]]) + 1
     return np.asarray(keep, dtype=np.int64)
 
 

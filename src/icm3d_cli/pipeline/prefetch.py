@@ -1,8 +1,10 @@
 """The network inputs of a tiling, batch by batch, optionally computed ahead in worker processes.
 
 Neighbourhoods (farthest-point sampling, ball queries, the cube kNN) cost about as much CPU as the
-network itself, so on a 2-core machine one worker process computing the next batches while the
-main process runs the network and decodes nearly halves the time per block. The worker is a
+network itself, so where a core is free, one worker process computing the next batches while the
+main process runs the network and decodes can hide most of that cost. Off by default
+(``segment --prefetch N``): on the 2-vCPU development machine the main process's network ran
+1.5x slower beside the worker, which cancelled the gain (docs/BENCHMARKS.md). The worker is a
 ``torch.utils.data.DataLoader`` worker (order kept; tensors come back through shared memory);
 its results are the same arrays the in-process path computes, so outputs do not change.
 """

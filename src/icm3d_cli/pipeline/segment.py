@@ -14,7 +14,6 @@ score 0). ``min_points`` counts thinned points (voxels), as the network saw them
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
@@ -43,8 +42,8 @@ class SegmentOptions:
     ``block_size`` when that is overridden).
     ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
     the input's own coordinates. ``prefetch_workers`` processes compute the neighbourhoods of the
-    next batches while the network runs (:mod:`.prefetch`; same outputs); ``None``: one where the
-    machine has two cores or more."""
+    next batches while the network runs (:mod:`.prefetch`; same outputs; off by default: on the
+    2-vCPU development machine the two processes slowed each other as much as they overlapped)."""
 
     block_size: float | None = None
     stride: float | None = None
@@ -55,7 +54,7 @@ class SegmentOptions:
     merge_voxel_size: float = 0.05
     merge_overlap: float = 0.2
     batch_size: int = 2
-    prefetch_workers: int | None = None
+    prefetch_workers: int = 0
     seed: int = 0
     scale: float = 1.0
 
@@ -74,7 +73,7 @@ class SegmentOptions:
             raise UsageError(f"--scale must be a positive number, got {self.scale}")
         if self.batch_size < 1:
             raise UsageError(f"batch size must be at least 1, got {self.batch_size}")
-        if self.prefetch_workers is not None and self.prefetch_workers < 0:
+        if self.prefetch_workers < 0:
             raise UsageError(f"--prefetch must be >= 0, got {self.prefetch_workers}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -115,12 +114,6 @@ class SegmentOptions:
             return float(self.voxel_size)
         blocks = model.blocks
         return blocks.voxel_size * self.block_config(model).block_size / blocks.block_size
-
-    def workers_ahead(self) -> int:
-        """Neighbourhood prefetch processes to use (``prefetch_workers``, or one on 2+ cores)."""
-        if self.prefetch_workers is not None:
-            return self.prefetch_workers
-        return 1 if (os.cpu_count() or 1) >= 2 else 0
 
     def min_instance_points(self, model: Model) -> int:
         return int(model.config.min_points if self.min_points is None else self.min_points)
@@ -194,7 +187,7 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
         progress(0, total)
     done = 0
     cpu = model.device.type == "cpu"
-    batches = input_batches(tiling, model.config, options.batch_size, options.workers_ahead())
+    batches = input_batches(tiling, model.config, options.batch_size, options.prefetch_workers)
     while True:
         t0 = time.perf_counter()
         batch = next(batches, None)

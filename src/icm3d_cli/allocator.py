@@ -1,0 +1,35 @@
+"""glibc ``malloc`` settings for torch on a CPU: keep freed memory for reuse.
+
+By default glibc serves large blocks (above a dynamic threshold of at most 32 MB) with ``mmap``
+and returns them to the system when freed, and trims the heap top above 128 kB. A network
+forward allocates and frees the same multi-MB intermediates every block, so each block's
+buffers are fresh pages again: about 10,000 page faults per 2-block forward of the default
+model, a quarter of its time (``bench/bench_block.py`` reports faults per forward). Raising the
+mmap and trim thresholds makes those blocks come from the heap and stay there; the process keeps
+its peak memory instead of giving it back between blocks. Only the CLI calls this (a library
+should not change its host's allocator); elsewhere, or on a non-glibc system, it does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD = 32 * 1024 * 1024  # glibc's maximum on 64-bit systems
+TRIM_THRESHOLD = 1024 * 1024 * 1024
+
+
+def keep_freed_memory() -> bool:
+    """Apply the settings; True if glibc accepted them."""
+    name = ctypes.util.find_library("c")
+    if not name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
