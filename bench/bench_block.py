@@ -235,13 +235,14 @@ def main() -> None:
             add(f"head semantic ({prec})", lambda: net.semantic(pf))
         totals[prec] = {p: add(f"network {p} ({prec}, folded, + sigmoid/softmax)", lambda n=n: infer(n, feats, nb))
                         for p, n in by_paradigm.items()}
-    project = nets["fp32"]["project"]
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(10):
-        infer(project, feats, nb)
-    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 10
     nb2 = nbm.stack_neighbourhoods([nb, nb])
     f2 = torch.cat([feats, feats])
+    faults = {}
+    for batch, (f_b, nb_b) in ((1, (feats, nb)), (2, (f2, nb2))):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(10):
+            infer(nets["fp32"]["project"], f_b, nb_b)
+        faults[batch] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 10
     med2, min2 = timeit(lambda: infer(nets["fp32"]["project"], f2, nb2), r)
     rows.append(("network project (fp32, folded, batch 2, per block)", med2 / 2, min2 / 2))
     unfolded = add("network project (fp32, eval, BN unfolded)", lambda: infer(base["project"], feats, nb))
@@ -281,7 +282,7 @@ def main() -> None:
         print(f"{label.ljust(width)}{nb_fast[0] + net_t[0]:11.2f}{nb_fast[1] + net_t[1]:9.2f}")
     print(f"{'naive pure torch (cdist/topk + textbook net)'.ljust(width)}{nb_naive[0] + naive_net[0]:11.2f}{nb_naive[1] + naive_net[1]:9.2f}")
     print(f"{'decode, oracle-like (target <= 20 ms)'.ljust(width)}{dec[0]:11.2f}{dec[1]:9.2f}")
-    print(f"\nminor page faults per fp32 project forward (batch 1): {faults:.0f}")
+    print(f"\nminor page faults per fp32 project forward: batch 1 {faults[1]:.0f}, batch 2 {faults[2]:.0f}")
 
     if not args.no_memory:
         print(f"\n{'peak memory above set-up, fresh process per row'.ljust(width)}{'MiB':>11}")

@@ -3,8 +3,9 @@
 By default glibc serves large blocks (above a dynamic threshold of at most 32 MB) with ``mmap``
 and returns them to the system when freed, and trims the heap top above 128 kB. A network
 forward allocates and frees the same multi-MB intermediates every block, so each block's
-buffers are fresh pages again: about 10,000 page faults per 2-block forward of the default
-model, a quarter of its time (``bench/bench_block.py`` reports faults per forward). Raising the
+buffers are fresh pages again: about 6,600 page faults per 2-block forward of the default
+model in ``bench/bench_block.py`` (about 1,000 with this setting; ``--glibc-malloc`` compares),
+a fifth of the forward's best time on the development machine. Raising the
 mmap and trim thresholds makes those blocks come from the heap and stay there; the process keeps
 its peak memory instead of giving it back between blocks. Only the CLI calls this (a library
 should not change its host's allocator); elsewhere, or on a non-glibc system, it does nothing.
