@@ -38,6 +38,21 @@ def machine() -> str:
             f"open3d {open3d.__version__}, numpy {numpy.__version__}")
 
 
+def provenance(path: Path) -> str:
+    """When and in which commit ``path`` was last committed (or that it is not committed yet)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%h %cd", "--date=format:%Y-%m-%d %H:%M", "--", path.name],
+                             cwd=path.parent, capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        out = ""
+    if not out:
+        return "not in a git commit yet"
+    commit, when = out.split(" ", 1)
+    return f"last committed {when} (commit {commit}); it holds what that version measured"
+
+
 def load(name: str) -> dict | None:
     path = RESULTS / f"{name}.json"
     return json.loads(path.read_text()) if path.is_file() else None
@@ -134,7 +149,10 @@ def main() -> None:
                           ("segment", segment_section)):
         data = load(name)
         if data is not None:
-            lines += section(data)
+            part = section(data)
+            # sections come from separate runs, possibly of different versions: say which
+            part[1:1] = ["", f"Results file `bench/results/{name}.json`: {provenance(RESULTS / f'{name}.json')}."]
+            lines += part
     OUT.write_text("\n".join(lines), encoding="utf-8")
     print(f"wrote {OUT}")
 

@@ -1,8 +1,9 @@
 """Sampling and neighbour indices of a block, computed once outside autograd with compiled tools.
 
 Farthest-point sampling uses Open3D's (legacy) ``farthest_point_down_sample``; ball query, 3-NN and
-the cube-centre kNN use pykdtree's k-d tree (C, OpenMP), measured 1.3-2x faster than Open3D's core
-``NearestNeighborSearch`` on these sizes (docs/BENCHMARKS.md, "Neighbourhood search"). The
+the cube-centre kNN use pykdtree's k-d tree (C, OpenMP): on two threads about 15 % faster than
+Open3D's core ``NearestNeighborSearch`` for a whole block, on one thread 7 % slower
+(``bench/neighbour_search_ab.py``; docs/BENCHMARKS.md). The
 network only gathers with the index tensors made here, so it stays plain tensor math. A naive
 pure-torch version of every search lives in :mod:`icm3d_cli.model.reference` for tests and the
 benchmark only.
