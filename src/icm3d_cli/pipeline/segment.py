@@ -167,8 +167,6 @@ def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
 def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings: dict[str, float],
                        progress: Progress | None) -> Iterator[BlockPrediction]:
     """Decoded predictions of every tile sample of ``sub``, in tiling order."""
-    import torch
-
     from icm3d_cli.data.blocks import tile
     from icm3d_cli.model.decode import DecodeSettings, decode_block
     from icm3d_cli.model.network import infer
