@@ -11,7 +11,6 @@ its results are the same arrays the in-process path computes, so outputs do not 
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -26,13 +25,11 @@ PREFETCH_BATCHES = 4  # batches each worker keeps ready
 
 @dataclass
 class InputBatch:
-    """Samples ``span`` of the tiling: ``features (B, N, C)``, their neighbourhoods, and the
-    seconds it took to compute them (in whichever process did)."""
+    """Samples ``span`` of the tiling: ``features (B, N, C)`` and their neighbourhoods."""
 
     span: slice
     features: torch.Tensor
     neighbourhoods: Neighbourhoods
-    seconds: float
 
 
 class TilingInputs(torch.utils.data.Dataset):
@@ -45,12 +42,11 @@ class TilingInputs(torch.utils.data.Dataset):
         return -(-len(self.tiling) // self.batch_size)
 
     def __getitem__(self, k: int) -> InputBatch:
-        t0 = time.perf_counter()
         start = k * self.batch_size
         stop = min(start + self.batch_size, len(self.tiling))
         xyz, features = self.tiling.batch(start, stop)
         nb = compute_batch(list(xyz), self.config)
-        return InputBatch(slice(start, stop), torch.from_numpy(features), nb, time.perf_counter() - t0)
+        return InputBatch(slice(start, stop), torch.from_numpy(features), nb)
 
 
 def _as_is(item: InputBatch) -> InputBatch:
