@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from icm3d_cli.model import neighbours as nbm
@@ -109,3 +110,51 @@ def test_pointnet_neighbourhoods_have_no_levels_and_stack():
     assert nb.level_xyz == () and nb.batch_size == 2
     assert nb.cube_idx.shape == (2, config.num_cube_total, 32)
     assert nb.select(1).xyz.shape == (1, 512, 3)
+
+
+def test_row_multiplicity_counts_the_cyclic_copies():
+    assert nbm.row_multiplicity(3, 8).tolist() == [3, 3, 2]
+    assert nbm.row_multiplicity(5, 5).tolist() == [1] * 5
+    for n, rows in ((7, 100), (300, 4096), (1, 9)):
+        np.testing.assert_array_equal(nbm.row_multiplicity(n, rows), np.bincount(np.arange(rows) % n, minlength=n))
+    with pytest.raises(ValueError):
+        nbm.row_multiplicity(10, 5)
+
+
+@pytest.mark.parametrize("distinct", [5, 20, 100, 255, 700, 1023, 1024])
+def test_distinct_rows_stand_for_the_padded_block_exactly(distinct):
+    """A block padded to N rows by cycling its points, and the same block given as its distinct
+    points with ``rows=N``: the same sampled levels, the same groups (as sets of points, which is
+    all a max-pool sees), the same 3-NN of every distinct point, and the same cube neighbours as
+    multisets (what a mean pool sees)."""
+    config = small_pointnet2(num_cubes=6)
+    rows = config.points_per_block
+    xyz, *_ = make_block(n=rows, seed=distinct)
+    points = xyz[:distinct]
+    padded = nbm.compute_neighbourhoods(points[np.arange(rows) % distinct], config)
+    fast = nbm.compute_neighbourhoods(points, config, rows=rows)
+    assert fast.xyz.shape == (1, distinct, 3)
+    for level in range(4):
+        np.testing.assert_array_equal(fast.level_xyz[level].numpy(), padded.level_xyz[level].numpy())
+        p, f = padded.group_idx[level][0].numpy(), fast.group_idx[level][0].numpy()
+        if level == 0:
+            p = p % distinct
+        assert f.shape == p.shape
+        assert [set(r) for r in f.tolist()] == [set(r) for r in p.tolist()]
+        p_idx, p_w = padded.interp_idx[level][0].numpy(), padded.interp_weight[level][0].numpy()
+        if level == 0:
+            p_idx, p_w = p_idx[:distinct], p_w[:distinct]
+        np.testing.assert_array_equal(fast.interp_idx[level][0].numpy(), p_idx)
+        np.testing.assert_array_equal(fast.interp_weight[level][0].numpy(), p_w)
+    np.testing.assert_array_equal(np.sort(fast.cube_idx[0].numpy(), 1), np.sort(padded.cube_idx[0].numpy() % distinct, 1))
+    np.testing.assert_array_equal(fast.grid_min.numpy(), padded.grid_min.numpy())
+
+
+def test_knn_with_fewer_rows_than_neighbours_cycles_like_the_padded_rows():
+    points = _cloud(5)
+    queries = _cloud(7, seed=1)
+    copies = nbm.row_multiplicity(5, 12)
+    padded = points[np.arange(12) % 5]
+    want = nbm.knn(padded, queries, 32) % 5
+    got = nbm.knn(points, queries, 32, multiplicity=copies)
+    np.testing.assert_array_equal(np.sort(got, 1), np.sort(want, 1))

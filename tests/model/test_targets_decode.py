@@ -185,3 +185,29 @@ def test_nms_helpers_against_loops():
     dup = np.array([[1.0, 1.0], [1.0, 1.0]])
     keep_m, decayed = matrix_nms(dup, np.array([0.9, 0.8]), 0.1)
     assert keep_m.tolist() == [0] and decayed[1] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("nms", ["greedy", "matrix"])
+def test_weighted_rows_decode_like_the_rows_they_stand_for(nms):
+    """Decoding a padded block's distinct rows with their multiplicities gives the instances that
+    decoding all padded rows gives (counts, maskness, IoU and class votes are sums over rows)."""
+    rng = np.random.default_rng(3)
+    n, rows, ns = 150, 1000, 5
+    proj = torch.from_numpy(rng.random((n, 3, ns)).astype(np.float32)) ** 3
+    proj[:60, :, 1] = 0.9  # two overlapping instances the NMS has to choose between
+    proj[40:110, :, 3] = 0.8
+    score = torch.from_numpy(rng.random(ns ** 3).astype(np.float32)) * 0.6
+    sem = torch.softmax(torch.from_numpy(rng.normal(size=(n, 4)).astype(np.float32)), -1)
+    cyc = torch.from_numpy(np.arange(rows) % n)
+    padded = Predictions(cube_score=score, sem_prob=sem[cyc], proj=proj[cyc])
+    distinct = Predictions(cube_score=score, sem_prob=sem, proj=proj)
+    from icm3d_cli.model.neighbours import row_multiplicity
+
+    for min_points in (10, 40):
+        settings = DecodeSettings(min_points=min_points, nms=nms, matrix_keep=0.2)
+        want = decode_block(padded, settings, ns)
+        got = decode_block(distinct, settings, ns, row_multiplicity(n, rows))
+        assert len(want) >= 2
+        assert [(np.unique(i.points % n).tolist(), i.class_id, i.cube) for i in want] == \
+            [(i.points.tolist(), i.class_id, i.cube) for i in got]
+        np.testing.assert_allclose([i.score for i in got], [i.score for i in want], rtol=1e-5)

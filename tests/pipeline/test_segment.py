@@ -178,3 +178,28 @@ def test_bf16_precision_runs_and_labels_every_point(model_folder):
     seg, _ = segment_scan(scan, model)
     assert (seg.instance > 0).all() and seg.score.dtype == np.float32
     assert SegmentOptions().resolved(model)["precision"] == "bf16"
+
+
+def test_distinct_rows_give_the_padded_blocks_labels(model_folder, tmp_path):
+    """Sparse windows run on their distinct points (the default) label the scan exactly as running
+    all their padded rows does, for real networks (whose rows only meet through the neighbourhood
+    tables): the shipped model, a random PointNet++ and a random PointNet (``model_folder``). The embed baseline's
+    mean-shift weighs rows, so it keeps the padded rows."""
+    from icm3d_cli.pipeline.models import open_model
+    from tests.pipeline.test_segment_models import make_model_folder
+
+    from icm3d_cli.model.config import PointNet2Spec
+
+    scan, _, _ = box_room(seed=6, encode=False)
+    spec = PointNet2Spec(npoints=(128, 32, 8, 4), radii=(0.1, 0.2, 0.4, 0.8), nsamples=(16, 16, 8, 4),
+                         sa_mlps=((16, 32), (32, 32), (32, 64), (64, 64)), fp_mlps=((64,), (32,), (32,), (32,)))
+    pointnet2 = make_model_folder(tmp_path / "pointnet2", backbone="pointnet2", pointnet2=spec)
+    found = 0
+    for model in (open_model("indoor-synthetic"), open_model(pointnet2), open_model(model_folder)):
+        fast, t_fast = segment_scan(scan, model, SegmentOptions())
+        padded, _ = segment_scan(scan, model, SegmentOptions(pad_blocks=True))
+        assert t_fast["kept"] < t_fast["blocks"] * model.blocks.num_points  # some windows are padded
+        assert (fast.instance == padded.instance).all() and (fast.semantic == padded.semantic).all()
+        np.testing.assert_allclose(fast.score, padded.score, rtol=1e-5)
+        found += len(fast.instances)
+    assert found > 0

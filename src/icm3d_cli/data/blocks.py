@@ -200,9 +200,10 @@ class Tiling:
         """``(S, N)`` True on the rows that are not padding."""
         return np.arange(self.config.num_points)[None, :] < self.num_valid[:, None]
 
-    def batch(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
-        """``xyz (B, N, 3)`` and ``features (B, N, C)`` float32 of samples ``start .. stop - 1``."""
-        idx = self.indices[start:stop]
+    def batch(self, start: int, stop: int, rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``xyz (B, R, 3)`` and ``features (B, R, C)`` float32 of samples ``start .. stop - 1``:
+        their first ``R = rows`` rows (all ``N`` by default)."""
+        idx = self.indices[start:stop, :rows]
         absolute = self.prep.xyz[idx].astype(np.float64)
         local = absolute - self.centres[start:stop, None, :]
         return local.astype(np.float32), block_features(self.prep, idx, local, absolute, self.config)

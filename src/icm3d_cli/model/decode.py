@@ -15,6 +15,10 @@
    that hold it); instances left with fewer than ``min_points`` points are dropped.
 7. Class: the most frequent predicted class among the instance's points.
 
+``weights (N,)`` (optional) counts each row as that many points: a padded block decoded on its
+distinct points with their row multiplicities (:func:`.neighbours.row_multiplicity`) gives the
+same instances as the padded rows would (counts, maskness, IoU and votes are sums over rows).
+
 The embed baseline (``Predictions.embed``, not ICM-3D) is decoded instead by mean-shift of the
 embeddings (:mod:`.cluster`, radius ``bandwidth``): each cluster of at least ``min_points``
 points is an instance, scored by the mean semantic confidence (top class probability) of its
@@ -98,11 +102,11 @@ def soft_masks(pred: Predictions, cubes: torch.Tensor, num_cubes: int) -> torch.
     return pred.flat.float().index_select(1, cubes).T.contiguous()
 
 
-def mask_iou(binary: torch.Tensor) -> torch.Tensor:
-    """IoU matrix ``(M, M)`` of binary masks ``(M, N)``."""
+def mask_iou(binary: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """IoU matrix ``(M, M)`` of binary masks ``(M, N)`` (points counted ``weights`` times)."""
     m = binary.float()
-    inter = m @ m.T
-    count = m.sum(1)
+    inter = (m if weights is None else m * weights) @ m.T
+    count = inter.diagonal()
     union = count[:, None] + count[None, :] - inter
     return inter / union.clamp(min=1.0)
 
@@ -124,17 +128,19 @@ NMS_CHUNK = 32  # IoU rows computed per matmul in greedy_nms_masks
 
 
 def greedy_nms_masks(binary: torch.Tensor, threshold: float, order: torch.Tensor | None = None,
-                     chunk: int = NMS_CHUNK) -> np.ndarray:
+                     chunk: int = NMS_CHUNK, weights: torch.Tensor | None = None) -> np.ndarray:
     """:func:`greedy_nms` of binary masks ``(M, N)`` ranked by ``order`` (default: as given, best
     first), without the ``(M, M)`` IoU matrix and without copying the masks into ranked order.
     IoU rows are computed ``chunk`` at a time, for the next masks in rank order that are not yet
     suppressed (one matmul each), and applied greedily in rank order: a typical block (a few kept
     masks among hundreds) computes a chunk or two of rows instead of all M, and a confused model
     that keeps hundreds pays matmuls rather than one matrix-vector product per kept mask. Returns
-    positions in the ranking; the same result as the full matrix (0/1 sums are exact in float32)."""
+    positions in the ranking; the same result as the full matrix (0/1 sums are exact in float32;
+    so are sums of integer ``weights`` below 2^24)."""
     m = binary.float()
+    mw = m if weights is None else m * weights
     total = len(m)
-    count = m.sum(1)
+    count = mw.sum(1)
     ranked = torch.arange(total) if order is None else order
     rank_of = torch.empty(total, dtype=torch.long)
     rank_of[ranked] = torch.arange(total)
@@ -146,7 +152,7 @@ def greedy_nms_masks(binary: torch.Tensor, threshold: float, order: torch.Tensor
         alive = rest[~suppressed[rest]][:chunk]
         if alive.numel() == 0:
             break
-        inter = m.index_select(0, alive) @ m.T  # (c, M)
+        inter = mw.index_select(0, alive) @ m.T  # (c, M)
         over = inter / (count[alive, None] + count[None, :] - inter).clamp(min=1.0) > threshold
         for row, i in enumerate(alive.tolist()):
             if suppressed[i]:
@@ -168,12 +174,14 @@ def matrix_nms(iou: np.ndarray, scores: np.ndarray, keep_threshold: float) -> tu
     return np.flatnonzero(decayed >= keep_threshold), decayed
 
 
-def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | None = None) -> list[BlockInstance]:
+def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | None = None,
+                 weights: np.ndarray | None = None) -> list[BlockInstance]:
     """Instances of one block from its :class:`Predictions` without batch axis
     (``proj (N, 3, Ns)`` or ``flat (N, Ns^3)``, ``cube_score (Ns^3,)``, ``sem_prob (N, C)``),
-    best first. ``num_cubes`` defaults to what the prediction shapes imply."""
+    best first. ``num_cubes`` defaults to what the prediction shapes imply; ``weights (N,)``
+    integer row counts (module docstring; not used by the embed baseline)."""
     with torch.inference_mode():
-        return _decode(pred, settings, num_cubes)
+        return _decode(pred, settings, num_cubes, None if weights is None else np.asarray(weights))
 
 
 def decode_embed(pred: Predictions, settings: DecodeSettings) -> list[BlockInstance]:
@@ -194,7 +202,8 @@ def decode_embed(pred: Predictions, settings: DecodeSettings) -> list[BlockInsta
     return out
 
 
-def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) -> list[BlockInstance]:
+def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
+            weights: np.ndarray | None) -> list[BlockInstance]:
     if pred.embed is not None:
         return decode_embed(pred, settings)
     if num_cubes is None:
@@ -209,20 +218,21 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) 
         return []
     soft = soft_masks(pred, cubes, num_cubes)  # (M, N)
     binary = soft > settings.mask_threshold
-    count = binary.sum(1)
+    w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
+    count = binary.sum(1) if w is None else binary.float() @ w
     big = torch.nonzero(count >= settings.min_points).squeeze(1)
     if big.numel() == 0:
         return []
     if big.numel() < len(cubes):
         cubes, soft, binary, count = cubes[big], soft[big], binary[big], count[big]
-    maskness = (soft * binary).sum(1) / count
+    maskness = (soft * binary).sum(1) / count if w is None else (soft * binary) @ w / count
     inst_score = score[cubes] * maskness
     order = torch.argsort(inst_score, descending=True, stable=True)
     scores_np = inst_score[order].numpy()  # ranked
     if settings.nms == "matrix":
-        keep, scores_np = matrix_nms(mask_iou(binary[order]).numpy(), scores_np, settings.matrix_keep)
+        keep, scores_np = matrix_nms(mask_iou(binary[order], w).numpy(), scores_np, settings.matrix_keep)
     else:
-        keep = greedy_nms_masks(binary, settings.nms_iou, order)
+        keep = greedy_nms_masks(binary, settings.nms_iou, order, weights=w)
     rows = order[torch.from_numpy(keep)]  # kept masks, ranked, as rows of soft / binary
     kept_soft = torch.where(binary[rows], soft[rows], torch.full((), -1.0))  # (K, N)
     best_val, best = kept_soft.max(dim=0)
@@ -234,9 +244,10 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None) 
     out: list[BlockInstance] = []
     for j, k in enumerate(keep):
         pts = np.sort(order_pts[bounds[j] : bounds[j + 1]])
-        if len(pts) < settings.min_points:
+        if (len(pts) if weights is None else int(weights[pts].sum())) < settings.min_points:
             continue
-        class_id = int(np.bincount(sem_class[pts], minlength=num_classes).argmax())
+        votes = np.bincount(sem_class[pts], None if weights is None else weights[pts], minlength=num_classes)
+        class_id = int(votes.argmax())
         out.append(BlockInstance(points=pts.astype(np.int64), class_id=class_id, score=float(scores_np[k]), cube=int(cubes[rows[j]])))
     out.sort(key=lambda inst: -inst.score)
     return out

@@ -17,6 +17,16 @@ Conventions (N = points of the block, B = blocks in a batch, all indices are *pe
   ``1/(d + 1e-8)`` normalised to sum to 1 (fewer than 3 coarse points: extra slots get weight 0).
 - ``cube_knn``: the ``k`` nearest block points of every cube centre (flat cube order); the embed
   baseline has no cube score head and gets an empty ``(0, k)`` table.
+
+Padded blocks (``compute_neighbourhoods(..., rows=N)``): a sparse window of ``n < N`` points is
+padded to ``N`` rows by repeating its points cyclically (row ``j`` = point ``j % n``; see
+:mod:`icm3d_cli.data.blocks`). Every result on the padded rows can be had from the ``n``
+distinct points alone, with each point standing for its :func:`row_multiplicity` copies: FPS
+picks distinct points first (copies are at distance 0), a max-pool only sees *which* points
+fill its ``k`` slots, a mean pool sees each of them as often as its copies fill the slots, and
+the copies' per-point outputs equal their original's. Searching ``ceil(k / min multiplicity)``
+distinct neighbours and expanding them by multiplicity thus gives the padded block's groups and
+cube pools exactly, while the network and the decoder work on ``n`` rows instead of ``N``.
 """
 
 from __future__ import annotations
@@ -160,16 +170,46 @@ def _query(tree: KDTree, queries: np.ndarray, k: int, radius: float | None = Non
     return idx.astype(np.int64).reshape(len(queries), k), d2.reshape(len(queries), k)
 
 
-def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, tree: KDTree | None = None) -> np.ndarray:
+def row_multiplicity(distinct: int, rows: int) -> np.ndarray:
+    """``(distinct,)`` int64: how many of ``rows >= distinct`` cyclically padded rows (row ``j``
+    repeats point ``j % distinct``) each distinct point fills."""
+    if not 0 < distinct <= rows:
+        raise ValueError(f"need 0 < distinct <= rows, got {distinct} and {rows}")
+    base, extra = divmod(rows, distinct)
+    return np.full(distinct, base, np.int64) + (np.arange(distinct) < extra)
+
+
+def _slots(idx: np.ndarray, missing: np.ndarray, multiplicity: np.ndarray, k: int) -> np.ndarray:
+    """How many of ``k`` slots each neighbour (columns of ``idx``, nearest first) fills when every
+    point comes as ``multiplicity`` copies; 0 for missing ones."""
+    copies = np.where(missing, 0, multiplicity[np.where(missing, 0, idx)])
+    before = np.cumsum(copies, axis=1) - copies
+    return np.clip(k - before, 0, copies)
+
+
+def _distinct_k(k: int, n: int, multiplicity: np.ndarray | None) -> int:
+    """Distinct neighbours to search so that their copies fill ``k`` slots."""
+    if multiplicity is None:
+        return min(k, n)
+    return min(-(-k // int(multiplicity.min())), n)
+
+
+def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, tree: KDTree | None = None,
+               multiplicity: np.ndarray | None = None) -> np.ndarray:
     """``(S, k)`` int64: the ``k`` nearest ``points`` within ``radius`` of each centre, padded with the
-    nearest (a centre with no point in range gets its nearest point, whatever the distance)."""
+    nearest (a centre with no point in range gets its nearest point, whatever the distance).
+    With ``multiplicity``, point ``i`` stands for that many copies (a padded block, see the module
+    docstring): the result holds the distinct points among the ``k`` nearest copies."""
     tree = tree or _tree(points)
-    kk = min(k, len(points))
+    kk = _distinct_k(k, len(points), multiplicity)
     idx, _ = _query(tree, centres, kk, radius)
     missing = idx >= len(points)
     if missing[:, 0].any():
         empty = np.flatnonzero(missing[:, 0])
         idx[empty, 0] = _query(tree, centres[empty], 1)[0][:, 0]
+        missing[empty, 0] = False
+    if multiplicity is not None:
+        missing |= _slots(idx, missing, multiplicity, k) == 0
     if missing.any():
         idx = np.where(missing, idx[:, :1], idx)
     if kk < k:
@@ -190,12 +230,21 @@ def three_nn(dense: np.ndarray, coarse: np.ndarray, tree: KDTree | None = None) 
     return idx, weight
 
 
-def knn(points: np.ndarray, queries: np.ndarray, k: int, tree: KDTree | None = None) -> np.ndarray:
+def knn(points: np.ndarray, queries: np.ndarray, k: int, tree: KDTree | None = None,
+        multiplicity: np.ndarray | None = None) -> np.ndarray:
     """``(Q, k)`` int64: the ``k`` nearest ``points`` of every query, nearest first (``k > N``: the
-    ``N`` found, repeated cyclically)."""
-    kk = min(k, len(points))
+    ``N`` found, repeated cyclically). With ``multiplicity`` (a padded block, see the module
+    docstring), the ``k`` nearest *copies*: each distinct point as often as its copies fill the
+    ``k`` slots, so a mean over the row equals the padded block's."""
+    if multiplicity is not None and int(multiplicity.sum()) < k:  # fewer rows than k: do it on the rows
+        rows = np.repeat(np.arange(len(points)), multiplicity)
+        return rows[knn(points[rows], queries, k)]
+    kk = _distinct_k(k, len(points), multiplicity)
     tree = tree or _tree(points)
     idx, _ = _query(tree, queries, kk)
+    if multiplicity is not None:
+        fill = _slots(idx, np.zeros(idx.shape, bool), multiplicity, k)
+        return np.repeat(idx.reshape(-1), fill.reshape(-1)).reshape(len(queries), k)
     if kk < k:
         idx = idx[:, np.resize(np.arange(kk), k)]
     return idx
@@ -205,19 +254,23 @@ def knn(points: np.ndarray, queries: np.ndarray, k: int, tree: KDTree | None = N
 # a whole block
 
 
-def cube_neighbours(xyz: np.ndarray, config: ModelConfig,
-                    tree: KDTree | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cube_neighbours(xyz: np.ndarray, config: ModelConfig, tree: KDTree | None = None,
+                    multiplicity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(cube_idx (Ns^3, Kc), grid_min (3,), cube_size (3,))`` of a block."""
     grid_min, cube_size = cube_grid(xyz, config.num_cubes)
-    idx = knn(xyz, cube_centres(grid_min, cube_size, config.num_cubes), config.cube_neighbours, tree)
+    idx = knn(xyz, cube_centres(grid_min, cube_size, config.num_cubes), config.cube_neighbours, tree, multiplicity)
     return idx, grid_min, cube_size
 
 
-def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig) -> Neighbourhoods:
-    """Every index tensor the network of ``config`` needs for one block ``xyz (N, 3)`` (batch of 1)."""
+def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | None = None) -> Neighbourhoods:
+    """Every index tensor the network of ``config`` needs for one block ``xyz (N, 3)`` (batch of 1).
+
+    ``rows > N``: ``xyz`` are the distinct points of a block padded to ``rows`` rows; the result
+    (on ``N`` rows) is the padded block's, exactly (module docstring)."""
     xyz = np.ascontiguousarray(xyz, dtype=np.float32)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
         raise ValueError(f"xyz must be a non-empty (N, 3) array, got {xyz.shape}")
+    copies = row_multiplicity(len(xyz), rows) if rows is not None and rows > len(xyz) else None
     level_xyz: list[np.ndarray] = []
     group_idx: list[np.ndarray] = []
     interp_idx: list[np.ndarray] = []
@@ -225,21 +278,21 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig) -> Neighbourhoo
     tree0 = _tree(xyz)
     if config.backbone == "pointnet2":
         spec = config.pointnet2
-        prev, prev_tree = xyz, tree0
+        prev, prev_tree, prev_copies = xyz, tree0, copies
         for num, radius, k in zip(spec.npoints, spec.radii, spec.nsamples):
-            centres = prev[farthest_point_sample(prev, num)]
-            group_idx.append(ball_query(prev, centres, radius, k, prev_tree))
+            centres = prev[farthest_point_sample(prev, num)]  # copies never win a farthest-point pick
+            group_idx.append(ball_query(prev, centres, radius, k, prev_tree, prev_copies))
             centre_tree = _tree(centres)
             i3, w3 = three_nn(prev, centres, centre_tree)
             interp_idx.append(i3)
             interp_weight.append(w3)
             level_xyz.append(centres)
-            prev, prev_tree = centres, centre_tree
+            prev, prev_tree, prev_copies = centres, centre_tree, None
     if config.paradigm == "embed":  # no cube score head: no cube neighbours (an empty (0, Kc) table)
         grid_min, cube_size = cube_grid(xyz, config.num_cubes)
         cube_idx = np.zeros((0, config.cube_neighbours), np.int64)
     else:
-        cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, tree0)
+        cube_idx, grid_min, cube_size = cube_neighbours(xyz, config, tree0, copies)
 
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a))[None]

@@ -41,7 +41,10 @@ class SegmentOptions:
     threshold, NMS IoU, minimum instance size, voxel size; the model's voxel size scales with
     ``block_size`` when that is overridden).
     ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
-    the input's own coordinates. ``prefetch_workers`` processes compute the neighbourhoods of the
+    the input's own coordinates. ``pad_blocks`` runs sparse windows through the network on all
+    their padded rows (the reference; by default each sample runs alone on its distinct points,
+    with the same predictions: :class:`.prefetch.TilingInputs`; ``batch_size`` then does not
+    apply). ``prefetch_workers`` processes compute the neighbourhoods of the
     next batches while the network runs (:mod:`.prefetch`; same outputs; off by default: on the
     2-vCPU development machine the two processes slowed each other as much as they overlapped)."""
 
@@ -55,6 +58,7 @@ class SegmentOptions:
     merge_overlap: float = 0.2
     batch_size: int = 2
     prefetch_workers: int = 0
+    pad_blocks: bool = False
     seed: int = 0
     scale: float = 1.0
 
@@ -185,7 +189,9 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
         progress(0, total)
     done = 0
     cpu = model.device.type == "cpu"
-    batches = input_batches(tiling, model.config, options.batch_size, options.prefetch_workers)
+    # the embed baseline's mean-shift weighs every row, so it needs the padded rows themselves
+    pad = options.pad_blocks or model.config.paradigm == "embed"
+    batches = input_batches(tiling, model.config, options.batch_size, options.prefetch_workers, pad)
     while True:
         t0 = time.perf_counter()
         batch = next(batches, None)
@@ -200,9 +206,10 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
             pred = _to_cpu(pred)
         t2 = time.perf_counter()
         sem = pred.sem_prob.float().numpy()
+        rows = feats.shape[1]
         for i, s in enumerate(range(span.start, span.stop)):
-            instances = decode_block(pred.select(i), settings, model.config.num_cubes)
-            yield BlockPrediction.from_instances(tiling.indices[s], instances, sem[i])
+            instances = decode_block(pred.select(i), settings, model.config.num_cubes, batch.weights)
+            yield BlockPrediction.from_instances(tiling.indices[s, :rows], instances, sem[i])
         t3 = time.perf_counter()
         timings["neighbourhoods"] += t1 - t0  # computing the inputs, or waiting for a prefetch worker
         timings["network"] += t2 - t1
