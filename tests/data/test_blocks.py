@@ -158,3 +158,34 @@ def test_sampler_pads_sparse_scans():
     b = BlockSampler(scan, BlockConfig(num_points=1024), NO_AUGMENT).sample(np.random.default_rng(0))
     assert b.indices.shape == (1024,) and b.num_valid <= 300
     assert len(np.unique(b.indices)) == b.num_valid
+
+
+def test_sampler_thins_columns_to_the_drawn_voxel():
+    """``voxel=(v, v)``: no two rows of a block share a v-cube of the drawn grid, so a dense
+    column keeps at most one point per cube it reaches, and a range draws varied densities."""
+    from dataclasses import replace
+
+    scan = _room(200_000)
+    config = BlockConfig(num_points=2048)
+    rng = np.random.default_rng(0)
+    dense = BlockSampler(scan, config, NO_AUGMENT).sample(rng)
+    assert dense.num_valid == 2048
+    thin = BlockSampler(scan, config, replace(NO_AUGMENT, voxel=(0.1, 0.1)))
+    for _ in range(5):
+        b = thin.sample(rng)
+        pts = scan.local_xyz()[b.indices[: b.num_valid]].astype(np.float64)
+        assert len(np.unique(b.indices)) == b.num_valid
+        extent = np.ptp(pts, axis=0)
+        assert b.num_valid <= np.prod(np.floor(extent / 0.1) + 2)  # cubes of 0.1 m the column can reach
+        # a box of side v around a point meets at most 8 cubes of any v-grid: at most 7 others in it
+        d = np.abs(pts[:, None, :] - pts[None, :, :]).max(axis=-1)
+        np.fill_diagonal(d, 1.0)
+        close = (d < 0.05).sum(axis=1)
+        assert close.max() <= 7
+    sizes = [BlockSampler(scan, config, replace(NO_AUGMENT, voxel=(0.1, 0.3))).sample(np.random.default_rng(s)).num_valid
+             for s in range(6)]
+    assert max(sizes) < 2048 and len(set(sizes)) > 1
+    aug = AugmentConfig(voxel=(0.03, 0.08))
+    assert AugmentConfig.from_dict(aug.to_dict()) == aug
+    with pytest.raises(ValueError, match="voxel"):
+        AugmentConfig(voxel=(0.08, 0.03))

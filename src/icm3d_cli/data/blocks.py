@@ -94,17 +94,27 @@ class BlockConfig:
 class AugmentConfig:
     """Training-time augmentation of blocks. ``scale``: range of an isotropic scale factor;
     ``colour_jitter``: sigma of Gaussian noise on rgb/255; ``dropout``: up to this fraction of a
-    block's rows is replaced by copies of other rows."""
+    block's rows is replaced by copies of other rows; ``voxel``: range of a voxel edge (metres) to
+    which each training column is thinned first (one random point per cube; ``(0, 0)``: off), so
+    the network also learns from columns as sparse as the ones inference sees after its own
+    thinning (``BlockConfig.voxel_size``) or in sparse scans, instead of only from full dense
+    4096-point columns."""
 
     rotate_z: bool = True
     flip: bool = True
     scale: tuple[float, float] = (0.9, 1.1)
     colour_jitter: float = 0.05
     dropout: float = 0.2
+    voxel: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if len(self.voxel) != 2 or not 0 <= self.voxel[0] <= self.voxel[1]:
+            raise ValueError(f"voxel must be a range [low, high] with 0 <= low <= high, got {list(self.voxel)}")
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["scale"] = list(self.scale)
+        d["voxel"] = list(self.voxel)
         return d
 
     @classmethod
@@ -112,7 +122,7 @@ class AugmentConfig:
         return _from_dict(cls, data)  # type: ignore[return-value]
 
 
-NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0)
+NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0, voxel=(0.0, 0.0))
 
 
 @dataclass
@@ -311,11 +321,24 @@ class BlockSampler:
                 break
         return best
 
+    def _thin(self, members: np.ndarray, voxel: float, rng: np.random.Generator) -> np.ndarray:
+        """One random point of ``members`` per cube of edge ``voxel`` (a random grid offset)."""
+        if voxel <= 0 or len(members) < 2:
+            return members
+        shuffled = members[rng.permutation(len(members))]
+        cells = np.floor(self.prep.xyz[shuffled].astype(np.float64) / voxel + rng.random(3)).astype(np.int64)
+        cells -= cells.min(axis=0)
+        dims = cells.max(axis=0) + 1
+        _, first = np.unique((cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2], return_index=True)
+        return shuffled[np.sort(first)]
+
     def sample(self, rng: np.random.Generator) -> Block:
         """One augmented block. ``num_valid`` counts the distinct column points drawn; dropout
         then overwrites random rows with copies of others, so rows may repeat before it too."""
         members, centre_xy = self._column(rng)
         n_pts, aug = self.config.num_points, self.augment
+        if aug.voxel[1] > 0:
+            members = self._thin(members, rng.uniform(*aug.voxel), rng)
         if len(members) >= n_pts:
             rows = rng.choice(len(members), n_pts, replace=False)
             num_valid = n_pts
