@@ -111,7 +111,8 @@ def test_georeferenced_and_millimetre_scans_give_the_same_labels(oracle):
     assert (geo.instance == base.instance).all() and (geo.semantic == base.semantic).all()
     mm = replace(scan, xyz=scan.xyz * 1000.0)
     assert "--scale 0.001" in unit_warning(mm.xyz)
-    assert unit_warning(scan.xyz) is None
+    assert unit_warning(scan.xyz) is None and unit_warning(mm.xyz, 0.001) is None
+    assert "--scale" in unit_warning(scan.xyz, 1000.0)
     scaled, _ = segment_scan(mm, oracle, SegmentOptions(scale=0.001))
     assert (scaled.instance == base.instance).mean() > 0.999
 

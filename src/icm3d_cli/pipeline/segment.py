@@ -142,13 +142,13 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarr
     return first[order], rank[owner.reshape(-1)]
 
 
-def unit_warning(xyz: np.ndarray) -> str | None:
-    """A warning when the extent of finite ``xyz`` (metres, after --scale) suggests millimetres
-    or centimetres, else None."""
+def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
+    """A warning when the extent of finite ``xyz`` times ``scale`` (--scale; metres expected)
+    suggests millimetres or centimetres, else None."""
     finite = xyz[np.isfinite(xyz).all(axis=1)]
     if len(finite) == 0:
         return None
-    extent = finite.max(axis=0).astype(np.float64) - finite.min(axis=0)
+    extent = (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
     widest = float(extent.max())
     if widest <= UNIT_EXTENT:
         return None

@@ -250,8 +250,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     try:
         scan = read_scan(job.input, fields=batch.fields)
         result.points = scan.num_points
-        xyz = scan.local_xyz()
-        message = unit_warning(xyz * np.float32(options.scale) if options.scale != 1.0 else xyz)
+        message = unit_warning(scan.xyz, options.scale)
         if message:
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress)
