@@ -121,33 +121,54 @@ def test_row_multiplicity_counts_the_cyclic_copies():
         nbm.row_multiplicity(10, 5)
 
 
-@pytest.mark.parametrize("distinct", [5, 20, 100, 255, 700, 1023, 1024])
+def _interpolation(idx: np.ndarray, weight: np.ndarray, rows: int, cols: int, fold: int) -> np.ndarray:
+    """The dense ``(rows, cols)`` matrix of a 3-NN table's first ``rows`` rows, columns folded
+    modulo ``fold`` (copies onto their point)."""
+    m = np.zeros((rows, cols))
+    np.add.at(m, (np.repeat(np.arange(rows), 3), idx[:rows].reshape(-1) % fold), weight[:rows].reshape(-1))
+    return m
+
+
+@pytest.mark.parametrize("distinct", [5, 20, 60, 100, 255, 700, 1023, 1024])
 def test_distinct_rows_stand_for_the_padded_block_exactly(distinct):
     """A block padded to N rows by cycling its points, and the same block given as its distinct
-    points with ``rows=N``: the same sampled levels, the same groups (as sets of points, which is
-    all a max-pool sees), the same 3-NN of every distinct point, and the same cube neighbours as
-    multisets (what a mean pool sees)."""
-    config = small_pointnet2(num_cubes=6)
+    points with ``rows=N``. Level by level, the padded block's centres are the distinct ones
+    cycled; its groups are the same sets of points (all a max-pool sees); its 3-NN
+    interpolation is the same linear map once copies are folded onto their point; its cube
+    neighbours are the same multisets (what a mean pool sees)."""
+    config = small_pointnet2(num_cubes=6)  # centres per level 256, 64, 16, 4
     rows = config.points_per_block
     xyz, *_ = make_block(n=rows, seed=distinct)
     points = xyz[:distinct]
     padded = nbm.compute_neighbourhoods(points[np.arange(rows) % distinct], config)
     fast = nbm.compute_neighbourhoods(points, config, rows=rows)
     assert fast.xyz.shape == (1, distinct, 3)
-    for level in range(4):
-        np.testing.assert_array_equal(fast.level_xyz[level].numpy(), padded.level_xyz[level].numpy())
-        p, f = padded.group_idx[level][0].numpy(), fast.group_idx[level][0].numpy()
-        if level == 0:
-            p = p % distinct
-        assert f.shape == p.shape
-        assert [set(r) for r in f.tolist()] == [set(r) for r in p.tolist()]
-        p_idx, p_w = padded.interp_idx[level][0].numpy(), padded.interp_weight[level][0].numpy()
-        if level == 0:
-            p_idx, p_w = p_idx[:distinct], p_w[:distinct]
-        np.testing.assert_array_equal(fast.interp_idx[level][0].numpy(), p_idx)
-        np.testing.assert_array_equal(fast.interp_weight[level][0].numpy(), p_w)
+    below = distinct  # distinct points of the level below
+    for level, num in enumerate(config.pointnet2.npoints):
+        centres_pad, centres = padded.level_xyz[level][0].numpy(), fast.level_xyz[level][0].numpy()
+        n = len(centres)
+        assert n == min(num, below)
+        np.testing.assert_array_equal(centres_pad, centres[np.arange(num) % n])
+        p, f = padded.group_idx[level][0].numpy() % below, fast.group_idx[level][0].numpy()
+        assert [set(r) for r in f.tolist()] == [set(r) for r in p[:n].tolist()]
+        a = _interpolation(padded.interp_idx[level][0].numpy(), padded.interp_weight[level][0].numpy(), below, n, n)
+        b = _interpolation(fast.interp_idx[level][0].numpy(), fast.interp_weight[level][0].numpy(), below, n, n)
+        np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)
+        below = n
     np.testing.assert_array_equal(np.sort(fast.cube_idx[0].numpy(), 1), np.sort(padded.cube_idx[0].numpy() % distinct, 1))
     np.testing.assert_array_equal(fast.grid_min.numpy(), padded.grid_min.numpy())
+
+
+def test_three_nn_with_copies_counts_each_copy():
+    coarse = _cloud(4)
+    dense = _cloud(30, seed=2)
+    copies = nbm.row_multiplicity(4, 9)  # 3, 2, 2, 2 copies
+    want_idx, want_w = nbm.three_nn(dense, coarse[np.arange(9) % 4])
+    idx, w = nbm.three_nn(dense, coarse, multiplicity=copies)
+    np.testing.assert_allclose(_interpolation(idx, w, 30, 4, 4), _interpolation(want_idx, want_w, 30, 4, 4), rtol=1e-6)
+    one = nbm.row_multiplicity(1, 2)  # fewer copies than slots: zero-weight padding, as without
+    idx1, w1 = nbm.three_nn(dense, coarse[:1], multiplicity=one)
+    assert (idx1 == 0).all() and np.allclose(w1.sum(1), 1) and np.allclose(w1[:, 2], 0)
 
 
 def test_knn_with_fewer_rows_than_neighbours_cycles_like_the_padded_rows():

@@ -26,7 +26,10 @@ picks distinct points first (copies are at distance 0), a max-pool only sees *wh
 fill its ``k`` slots, a mean pool sees each of them as often as its copies fill the slots, and
 the copies' per-point outputs equal their original's. Searching ``ceil(k / min multiplicity)``
 distinct neighbours and expanding them by multiplicity thus gives the padded block's groups and
-cube pools exactly, while the network and the decoder work on ``n`` rows instead of ``N``.
+cube pools exactly, while the network and the decoder work on ``n`` rows instead of ``N``. The
+same holds one level up: a level asking for more centres than there are points below (1024 of a
+600-point window) is those points cycled, so it too is kept as its distinct centres, and the
+3-NN interpolation from it counts each centre as often as its copies fill the 3 slots.
 """
 
 from __future__ import annotations
@@ -217,11 +220,20 @@ def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, t
     return idx
 
 
-def three_nn(dense: np.ndarray, coarse: np.ndarray, tree: KDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(idx (M, 3) int64, weight (M, 3) float32)``: 3 nearest ``coarse`` points of each ``dense`` one."""
-    k = min(3, len(coarse))
+def three_nn(dense: np.ndarray, coarse: np.ndarray, tree: KDTree | None = None,
+             multiplicity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(idx (M, 3) int64, weight (M, 3) float32)``: 3 nearest ``coarse`` points of each ``dense``
+    one. With ``multiplicity`` (coarse points standing for that many copies), the 3 nearest
+    copies: a point whose copies fill two slots appears twice, with its weight in each."""
+    k = min(3, len(coarse) if multiplicity is None else int(multiplicity.sum()))
     tree = tree or _tree(coarse)
-    idx, d2 = _query(tree, dense, k)
+    if multiplicity is None:
+        idx, d2 = _query(tree, dense, k)
+    else:
+        near, near_d2 = _query(tree, dense, _distinct_k(k, len(coarse), multiplicity))
+        fill = _slots(near, np.zeros(near.shape, bool), multiplicity, k).reshape(-1)
+        idx = np.repeat(near.reshape(-1), fill).reshape(len(dense), k)
+        d2 = np.repeat(near_d2.reshape(-1), fill).reshape(len(dense), k)
     recip = 1.0 / (np.sqrt(np.maximum(d2.astype(np.float64), 0.0)) + _EPS)
     weight = (recip / recip.sum(axis=1, keepdims=True)).astype(np.float32)
     if k < 3:
@@ -266,7 +278,9 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | Non
     """Every index tensor the network of ``config`` needs for one block ``xyz (N, 3)`` (batch of 1).
 
     ``rows > N``: ``xyz`` are the distinct points of a block padded to ``rows`` rows; the result
-    (on ``N`` rows) is the padded block's, exactly (module docstring)."""
+    (on ``N`` rows) is the padded block's, exactly (module docstring). A set-abstraction level
+    that asks for more centres than the level below has points (the padded block would cycle
+    them) is likewise kept as its distinct centres with multiplicities."""
     xyz = np.ascontiguousarray(xyz, dtype=np.float32)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
         raise ValueError(f"xyz must be a non-empty (N, 3) array, got {xyz.shape}")
@@ -280,14 +294,19 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | Non
         spec = config.pointnet2
         prev, prev_tree, prev_copies = xyz, tree0, copies
         for num, radius, k in zip(spec.npoints, spec.radii, spec.nsamples):
-            centres = prev[farthest_point_sample(prev, num)]  # copies never win a farthest-point pick
+            picked = farthest_point_sample(prev, num)  # copies never win a farthest-point pick
+            centre_copies = None
+            if copies is not None and num > len(prev):
+                # more centres than points: every point, cycled (a padded level) -> its distinct rows
+                picked, centre_copies = picked[: len(prev)], row_multiplicity(len(prev), num)
+            centres = prev[picked]
             group_idx.append(ball_query(prev, centres, radius, k, prev_tree, prev_copies))
             centre_tree = _tree(centres)
-            i3, w3 = three_nn(prev, centres, centre_tree)
+            i3, w3 = three_nn(prev, centres, centre_tree, centre_copies)
             interp_idx.append(i3)
             interp_weight.append(w3)
             level_xyz.append(centres)
-            prev, prev_tree, prev_copies = centres, centre_tree, None
+            prev, prev_tree, prev_copies = centres, centre_tree, centre_copies
     if config.paradigm == "embed":  # no cube score head: no cube neighbours (an empty (0, Kc) table)
         grid_min, cube_size = cube_grid(xyz, config.num_cubes)
         cube_idx = np.zeros((0, config.cube_neighbours), np.int64)
