@@ -43,3 +43,29 @@ def test_freed_memory_is_reused_without_page_faults():
     # With glibc's defaults these 20 forwards usually fault about 180,000 pages (its adaptive mmap
     # threshold sometimes avoids it, so that side is not asserted); kept memory faults almost none.
     assert faults("tuned") < 4000
+
+
+LARGE_PROBE = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "tuned":
+    from icm3d_cli.allocator import keep_freed_memory
+    assert keep_freed_memory()
+x = np.ones((2_000_000, 3))
+def step():
+    return ((x - 1.0) / 0.04).astype(np.int64).sum()  # 48 MB temporaries, above any mmap threshold
+step()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    step()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt (Linux)")
+def test_freed_whole_scan_arrays_are_reused_too():
+    # glibc maps blocks above 32 MB afresh every time (thousands of faults per step); the heap
+    # keeps them once mmap is off
+    run = lambda mode: int(subprocess.run([sys.executable, "-c", LARGE_PROBE, mode], capture_output=True,  # noqa: E731
+                                          text=True, check=True).stdout.strip())
+    assert run("tuned") < 200 < run("glibc")

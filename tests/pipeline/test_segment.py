@@ -49,6 +49,19 @@ def test_voxel_thin_keeps_the_first_point_of_each_cube_in_input_order():
     assert keep0.tolist() == list(range(5)) and owner0.tolist() == list(range(5))
 
 
+@pytest.mark.parametrize("extent", [0.3, 1.5, 3000.0])  # the cell table (0.3, 1.5) and sorting (3000)
+def test_voxel_thin_matches_a_dictionary_of_cells(extent):
+    rng = np.random.default_rng(int(extent))
+    xyz = np.round(rng.random((3000, 3)) * extent, 2).astype(np.float32)  # repeats and boundary values
+    keep, owner = voxel_thin(xyz, 0.05)
+    cells = np.floor((xyz - xyz.min(0)) / 0.05).astype(np.int64)
+    first: dict[tuple, int] = {}
+    for i, c in enumerate(map(tuple, cells.tolist())):
+        first.setdefault(c, i)
+    assert keep.tolist() == sorted(first.values())
+    assert [keep[o] for o in owner] == [first[tuple(c)] for c in cells.tolist()]
+
+
 def test_oracle_objects_are_recovered_and_every_point_labelled(oracle):
     scan, gt, sem = box_room(seed=0)
     seg, timings = segment_scan(scan, oracle)

@@ -123,18 +123,40 @@ class SegmentOptions:
         return int(model.config.min_points if self.min_points is None else self.min_points)
 
 
+DENSE_CELLS_PER_POINT = 8  # voxel_thin uses a lookup table while the grid has at most this many cells per point
+
+
 def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
     """``(keep, owner)``: indices of one representative point per voxel (the first in input
     order) and, for every input point, the position in ``keep`` of its representative.
-    ``xyz`` must be finite; ``voxel_size <= 0`` keeps every point."""
+    ``xyz`` must be finite; ``voxel_size <= 0`` keeps every point.
+
+    Voxels are ``floor((xyz - min) / voxel_size)`` per axis (in ``xyz``'s precision). While the
+    grid is small (a room: a few cells per point) each point's first occurrence is found with
+    one pass over a cell table instead of sorting the points: a 10-million-point room thins in
+    about a second instead of several."""
     n = len(xyz)
     if voxel_size <= 0 or n == 0:
         return np.arange(n), np.arange(n)
-    cells = np.floor((xyz - xyz.min(axis=0)) / voxel_size).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
-        raise InputError(f"the scan is too large for {voxel_size} m voxels; check its units (--scale)")
-    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    lo = xyz.min(axis=0)
+    key = np.zeros(n, np.int64)
+    total = 1
+    for axis in range(3):
+        cell = np.floor((xyz[:, axis] - lo[axis]) / voxel_size).astype(np.int64)
+        size = int(cell.max()) + 1
+        total *= size
+        if total >= 2**62:
+            raise InputError(f"the scan is too large for {voxel_size} m voxels; check its units (--scale)")
+        key *= size
+        key += cell
+        del cell
+    if total <= max(DENSE_CELLS_PER_POINT * n, 1 << 16):
+        first = np.full(total, n, np.int64)
+        np.minimum.at(first, key, np.arange(n))
+        keep = np.sort(first[first < n])  # representatives in input order
+        position = first  # reused as the table cell -> position in keep
+        position[key[keep]] = np.arange(len(keep))
+        return keep, position[key]
     _, first, owner = np.unique(key, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # representatives in input order
     rank = np.empty_like(order)
