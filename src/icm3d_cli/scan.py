@@ -65,14 +65,19 @@ class Scan:
     def origin(self) -> np.ndarray:
         """A float64 reference point (the minimum corner of the finite points), so that
         ``xyz - origin`` fits float32 without losing precision even for georeferenced data."""
-        finite = self.xyz[self.finite_mask()]
-        if len(finite) == 0:
+        mask = self.finite_mask()
+        if not mask.any():
             return np.zeros(3, dtype=np.float64)
-        return finite.min(axis=0).astype(np.float64)
+        return (self.xyz if mask.all() else self.xyz[mask]).min(axis=0).astype(np.float64)
 
     def local_xyz(self) -> np.ndarray:
-        """Coordinates relative to :attr:`origin` as float32 (non-finite rows stay non-finite)."""
-        return (self.xyz.astype(np.float64) - self.origin).astype(np.float32)
+        """Coordinates relative to :attr:`origin` as float32 (non-finite rows stay non-finite).
+        float32 coordinates are subtracted in float32 (correctly rounded, like the float64
+        difference rounded to float32; no float64 copy of a large scan), others in float64."""
+        origin = self.origin
+        if self.xyz.dtype == np.float32:
+            return self.xyz - origin.astype(np.float32)
+        return (self.xyz.astype(np.float64) - origin).astype(np.float32)
 
     def subset(self, index: np.ndarray) -> "Scan":
         """The scan restricted to ``index`` (boolean mask or integer indices), fields kept."""

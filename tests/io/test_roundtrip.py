@@ -260,3 +260,20 @@ def test_format_override(tmp_path, scan):
     renamed = tmp_path / "a.dat"
     path.rename(renamed)
     assert read_scan(renamed, fmt="ply").num_points == scan.num_points
+
+
+def test_local_xyz_in_float32_equals_the_rounded_float64_difference():
+    """float32 scans are made local in float32 (no float64 copy); the result is the float64
+    difference rounded to float32, also for georeferenced coordinates and non-finite rows."""
+    from icm3d_cli.scan import Scan
+
+    rng = np.random.default_rng(0)
+    for offset in (0.0, 512_345.25, 5_401_234.5):
+        xyz = (rng.random((5000, 3)) * 40 + offset).astype(np.float32)
+        xyz[7] = np.nan
+        scan = Scan(xyz=xyz)
+        want = (xyz.astype(np.float64) - np.nanmin(xyz.astype(np.float64), axis=0)).astype(np.float32)
+        got = scan.local_xyz()
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(Scan(xyz=xyz.astype(np.float64)).local_xyz(), want)

@@ -167,9 +167,10 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarr
 def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
     """A warning when the extent of finite ``xyz`` times ``scale`` (--scale; metres expected)
     suggests millimetres or centimetres, else None."""
-    finite = xyz[np.isfinite(xyz).all(axis=1)]
-    if len(finite) == 0:
+    mask = np.isfinite(xyz).all(axis=1)
+    if not mask.any():
         return None
+    finite = xyz if mask.all() else xyz[mask]
     extent = (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
     widest = float(extent.max())
     if widest <= UNIT_EXTENT:
@@ -254,13 +255,14 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     timings = {"thin": 0.0, "tile": 0.0, "neighbourhoods": 0.0, "network": 0.0, "decode": 0.0, "merge": 0.0,
                "blocks": 0.0, "kept": 0.0}
     n = scan.num_points
-    finite = np.flatnonzero(scan.finite_mask())
+    mask = scan.finite_mask()
     instance = np.zeros(n, np.int32)
     semantic = np.full(n, -1, np.int32)
     score = np.zeros(n, np.float32)
-    if len(finite) == 0:
+    if not mask.any():
         return Segmentation(instance, semantic, score, []), timings
     t0 = time.perf_counter()
+    finite = slice(None) if mask.all() else np.flatnonzero(mask)  # no index copies of a clean scan
     local = scan.local_xyz()[finite]
     if options.scale != 1.0:
         local = (local.astype(np.float64) * options.scale).astype(np.float32)
