@@ -24,7 +24,7 @@ def forward():
         h = torch.nn.functional.linear(h, w2).relu_()
         x = torch.nn.functional.linear(h, w3)
     return x.amax()
-for _ in range(3):
+for _ in range(10):  # the heap settles (its layout grows a little over the first forwards)
     forward()
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):
