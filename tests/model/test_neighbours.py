@@ -151,6 +151,9 @@ def test_distinct_rows_stand_for_the_padded_block_exactly(distinct):
         np.testing.assert_array_equal(centres_pad, centres[np.arange(num) % n])
         p, f = padded.group_idx[level][0].numpy() % below, fast.group_idx[level][0].numpy()
         assert [set(r) for r in f.tolist()] == [set(r) for r in p[:n].tolist()]
+        if level == 0:  # only as many group slots as the distinct points can fill
+            k = config.pointnet2.nsamples[0]
+            assert f.shape[1] == (min(-(-k // (rows // distinct)), distinct) if distinct < rows else k)
         a = _interpolation(padded.interp_idx[level][0].numpy(), padded.interp_weight[level][0].numpy(), below, n, n)
         b = _interpolation(fast.interp_idx[level][0].numpy(), fast.interp_weight[level][0].numpy(), below, n, n)
         np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-7)

@@ -26,7 +26,8 @@ picks distinct points first (copies are at distance 0), a max-pool only sees *wh
 fill its ``k`` slots, a mean pool sees each of them as often as its copies fill the slots, and
 the copies' per-point outputs equal their original's. Searching ``ceil(k / min multiplicity)``
 distinct neighbours and expanding them by multiplicity thus gives the padded block's groups and
-cube pools exactly, while the network and the decoder work on ``n`` rows instead of ``N``. The
+cube pools exactly, while the network and the decoder work on ``n`` rows instead of ``N`` (and a
+set-abstraction level on ``ceil(k / min multiplicity)`` group slots instead of ``k``). The
 same holds one level up: a level asking for more centres than there are points below (1024 of a
 600-point window) is those points cycled, so it too is kept as its distinct centres, and the
 3-NN interpolation from it counts each centre as often as its copies fill the 3 slots.
@@ -202,7 +203,9 @@ def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, t
     """``(S, k)`` int64: the ``k`` nearest ``points`` within ``radius`` of each centre, padded with the
     nearest (a centre with no point in range gets its nearest point, whatever the distance).
     With ``multiplicity``, point ``i`` stands for that many copies (a padded block, see the module
-    docstring): the result holds the distinct points among the ``k`` nearest copies."""
+    docstring): the result holds the distinct points among the ``k`` nearest copies, in only
+    as many columns as they can fill (``ceil(k / min multiplicity)``; a max-pool over the row
+    sees the same set, on fewer gathered rows)."""
     tree = tree or _tree(points)
     kk = _distinct_k(k, len(points), multiplicity)
     idx, _ = _query(tree, centres, kk, radius)
@@ -215,7 +218,7 @@ def ball_query(points: np.ndarray, centres: np.ndarray, radius: float, k: int, t
         missing |= _slots(idx, missing, multiplicity, k) == 0
     if missing.any():
         idx = np.where(missing, idx[:, :1], idx)
-    if kk < k:
+    if kk < k and multiplicity is None:
         idx = np.concatenate([idx, np.repeat(idx[:, :1], k - kk, axis=1)], axis=1)
     return idx
 
