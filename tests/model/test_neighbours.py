@@ -129,7 +129,7 @@ def _interpolation(idx: np.ndarray, weight: np.ndarray, rows: int, cols: int, fo
     return m
 
 
-@pytest.mark.parametrize("distinct", [5, 20, 60, 100, 255, 700, 1023, 1024])
+@pytest.mark.parametrize("distinct", [1, 2, 3, 5, 20, 60, 100, 255, 700, 1023, 1024])
 def test_distinct_rows_stand_for_the_padded_block_exactly(distinct):
     """A block padded to N rows by cycling its points, and the same block given as its distinct
     points with ``rows=N``. Level by level, the padded block's centres are the distinct ones

@@ -204,7 +204,9 @@ def test_distinct_rows_give_the_padded_blocks_labels(model_folder, tmp_path):
 
     from icm3d_cli.model.config import PointNet2Spec
 
-    scan, _, _ = box_room(seed=6, encode=False)
+    room, _, _ = box_room(seed=6, encode=False)
+    stray = np.array([[5.0, 5.0, 0.5], [7.5, 0.2, 1.0], [7.52, 0.21, 1.0]], np.float32)  # windows of 1 and 2 points
+    scan = Scan(xyz=np.vstack([room.xyz, stray]), rgb=np.vstack([room.rgb, np.full((3, 3), 128, np.uint8)]))
     spec = PointNet2Spec(npoints=(128, 32, 8, 4), radii=(0.1, 0.2, 0.4, 0.8), nsamples=(16, 16, 8, 4),
                          sa_mlps=((16, 32), (32, 32), (32, 64), (64, 64)), fp_mlps=((64,), (32,), (32,), (32,)))
     pointnet2 = make_model_folder(tmp_path / "pointnet2", backbone="pointnet2", pointnet2=spec)
