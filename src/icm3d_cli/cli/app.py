@@ -49,7 +49,7 @@ def main_options(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="More log output, and tracebacks on errors.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only errors on stderr.")] = False,
     device: Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")] = "auto",
-    threads: Annotated[int | None, typer.Option("--threads", help="CPU threads for the network (default: all cores).")] = None,
+    threads: Annotated[int | None, typer.Option("--threads", help="CPU threads for the network (default: all cores for train and export, 1 for segment and evaluate, whose per-window work is small: use --workers for more files at once).")] = None,
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
 ) -> None:
     """Global options, placed before the subcommand: icm3d --quiet segment scans/."""

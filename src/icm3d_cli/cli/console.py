@@ -71,12 +71,20 @@ def _setup_logging() -> None:
     log.propagate = False
 
 
-def configure_torch() -> None:
-    """Apply ``--threads`` to torch; commands call this after importing torch."""
-    if settings.threads:
+# Inference (segment, evaluate --model) runs one window at a time: its operations are small, and
+# on the 2-core development machine one torch thread segmented a 1M-point room in 14.3-14.7 s
+# against 20.9-21.2 s with two (docs/BENCHMARKS.md). More cores serve more files (--workers).
+INFERENCE_THREADS = 1
+
+
+def configure_torch(default: int | None = None) -> None:
+    """Apply ``--threads`` to torch, else ``default`` (None: torch's own, all cores); commands
+    call this after importing torch."""
+    threads = settings.threads or default
+    if threads:
         import torch
 
-        torch.set_num_threads(settings.threads)
+        torch.set_num_threads(threads)
 
 
 def info(message: str) -> None:

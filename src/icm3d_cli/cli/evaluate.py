@@ -78,10 +78,11 @@ def evaluate(
                 from icm3d_cli.io.atomic import check_writable
 
                 check_writable(json_out, overwrite)
-            from icm3d_cli.cli.console import settings
+            from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch, settings
             from icm3d_cli.pipeline.evaluate import evaluate_model
             from icm3d_cli.pipeline.models import open_model
 
+            configure_torch(default=INFERENCE_THREADS)
             loaded = open_model(model, device=settings.device)
             result = evaluate_model(loaded, data, split, synthetic_seed,
                                     progress=lambda k, n, name: info(f"[{k}/{n}] {name}"))

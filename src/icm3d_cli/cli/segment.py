@@ -101,7 +101,7 @@ def segment(
 
         folder = resolve_model(model)  # a missing model is reported before any input is read
         from icm3d_cli import api
-        from icm3d_cli.cli.console import configure_torch
+        from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch
         from icm3d_cli.pipeline.segment import SegmentOptions
         from icm3d_cli.pipeline.segment_batch import BatchOptions, plan_jobs
 
@@ -110,7 +110,7 @@ def segment(
         batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
                              color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads)
         plan_jobs(inputs, out_dir, recursive, preview)  # input errors before the model loads
-        configure_torch()
+        configure_torch(default=INFERENCE_THREADS)
         loaded = api.load_model(folder, device or settings.device, precision)
         result = api.segment_files(inputs, loaded, options, batch, RichReporter())
         failed = result.failed
