@@ -8,7 +8,10 @@
 ``segment`` keeps the order of the points; points with non-finite coordinates get instance 0,
 semantic -1, score 0. Options are those of :class:`~icm3d_cli.pipeline.segment.SegmentOptions`
 (``score_threshold``, ``nms_iou``, ``min_points``, ``block_size``, ``stride``, ``voxel_size``,
-``scale``, ``prefetch_workers``...). Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
+``scale``...). A scan's blocks can be shared with helper processes:
+``with api.BlockWorkers(model.folder, 1) as helpers: api.segment(xyz, model=model, workers=helpers)``
+gives the same result on two cores in less time (``segment_files`` takes ``workers=`` too).
+Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
 (``ModelError`` for a bad model folder, ``InputError`` for bad data, ``UsageError`` for bad options).
 """
 
@@ -22,12 +25,13 @@ from typing import Any
 import numpy as np
 
 from icm3d_cli.errors import InputError
+from icm3d_cli.pipeline.block_workers import BlockWorkers
 from icm3d_cli.pipeline.models import DEFAULT_MODEL, Model, open_model, resolve_model
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
 from icm3d_cli.pipeline.segment_batch import BatchOptions, BatchResult, Reporter, run_batch
 from icm3d_cli.scan import Scan, Segmentation
 
-__all__ = ["DEFAULT_MODEL", "Model", "Scan", "Segmentation", "SegmentOptions", "load_model", "segment",
+__all__ = ["DEFAULT_MODEL", "BlockWorkers", "Model", "Scan", "Segmentation", "SegmentOptions", "load_model", "segment",
            "segment_scan_object", "segment_files", "export_clouds", "export_network"]
 
 _CACHE: dict[tuple[str, str, str], Model] = {}
@@ -52,9 +56,10 @@ def _model(model: Model | str | os.PathLike[str]) -> Model:
 
 
 def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
-            **options: Any) -> Segmentation:
+            workers: BlockWorkers | None = None, **options: Any) -> Segmentation:
     """Instances and classes of every point of ``xyz (N, 3)`` (metres; float32 or float64) with
-    optional ``rgb (N, 3)`` (uint8, or floats in 0-1). ``options``: see :class:`SegmentOptions`."""
+    optional ``rgb (N, 3)`` (uint8, or floats in 0-1), the blocks shared with ``workers`` if given.
+    ``options``: see :class:`SegmentOptions`."""
     from icm3d_cli.io.fields import to_uint8_colours
 
     xyz = np.asarray(xyz)
@@ -68,22 +73,23 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
         if rgb.shape != xyz.shape:
             raise InputError(f"rgb must be (N, 3) like xyz {xyz.shape}, got {rgb.shape}")
         colours = to_uint8_colours(rgb)
-    return segment_scan_object(Scan(xyz=xyz, rgb=colours), model, **options)
+    return segment_scan_object(Scan(xyz=xyz, rgb=colours), model, workers, **options)
 
 
-def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFAULT_MODEL, **options: Any) -> Segmentation:
+def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
+                        workers: BlockWorkers | None = None, **options: Any) -> Segmentation:
     """:func:`segment` for a :class:`Scan` (what ``icm3d_cli.io.read_scan`` returns)."""
-    segmentation, _ = segment_scan(scan, _model(model), SegmentOptions(**options))
+    segmentation, _ = segment_scan(scan, _model(model), SegmentOptions(**options), workers=workers)
     return segmentation
 
 
 def segment_files(inputs: Sequence[str | Path], model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
                   options: SegmentOptions | None = None, batch: BatchOptions | None = None,
-                  reporter: Reporter | None = None) -> BatchResult:
+                  reporter: Reporter | None = None, workers: BlockWorkers | None = None) -> BatchResult:
     """What ``icm3d segment`` does: every input file, folder or glob to ``X.icm3d.ply`` +
     ``X.icm3d.json`` (+ ``.png``), a failed file recorded and skipped; see
     :mod:`icm3d_cli.pipeline.segment_batch`."""
-    return run_batch(inputs, _model(model), options or SegmentOptions(), batch or BatchOptions(), reporter)
+    return run_batch(inputs, _model(model), options or SegmentOptions(), batch or BatchOptions(), reporter, workers)
 
 
 def export_clouds(inputs: Sequence[str | Path], to: str, out_dir: str | Path | None = None, **kwargs: Any) -> list[Path]:

@@ -139,13 +139,17 @@ def test_every_input_failing_exits_with_their_code(tmp_path, model):
 
 
 def test_same_input_and_model_give_identical_outputs(tmp_path, model):
+    """Also with a block worker started for the second run (this scan is done before it starts:
+    tests/pipeline/test_block_workers.py has one that shares the blocks)."""
     src = scan_file(tmp_path / "s.ply", seed=3)
-    for out in ("one", "two"):
-        assert run("segment", src, "-m", model, "-o", tmp_path / out, "--preview").exit_code == 0
+    for out, helpers in (("one", "0"), ("two", "1")):
+        result = run("segment", src, "-m", model, "-o", tmp_path / out, "--preview", "--block-workers", helpers)
+        assert result.exit_code == 0, result.stderr
     for suffix in (".ply", ".png"):
         assert (tmp_path / "one" / f"s.icm3d{suffix}").read_bytes() == (tmp_path / "two" / f"s.icm3d{suffix}").read_bytes()
     a, b = (json.loads((tmp_path / out / "s.icm3d.json").read_text()) for out in ("one", "two"))
-    assert a.pop("timings").keys() == b.pop("timings").keys()
+    assert "helper_samples" not in a["timings"] and "helper_samples" in b["timings"]
+    assert a.pop("timings").keys() == b.pop("timings").keys() - {"helper_samples"}
     assert a == b
 
 
@@ -182,8 +186,8 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
     assert run("segment", src, "-m", model, "--workers", "0").exit_code == 2
     assert run("segment", src, "-m", model, "--score-threshold", "2").exit_code == 2
     assert run("segment", src, "-m", model, "--precision", "fp8").exit_code == 2
-    bad_prefetch = run("segment", src, "-m", model, "--prefetch", "-1")
-    assert bad_prefetch.exit_code == 2 and "--prefetch" in bad_prefetch.stderr
+    bad_helpers = run("segment", src, "-m", model, "--block-workers", "-1")
+    assert bad_helpers.exit_code == 2 and "--block-workers" in bad_helpers.stderr
     assert run("segment", src, "-m", tmp_path / "nomodel").exit_code == 4
     assert list(tmp_path.glob("*.icm3d.*")) == []
     scan = read_scan(src)
@@ -232,3 +236,23 @@ def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
         if len(ids) and counts.max() / np.sum(mask | (pred_inst == ids[counts.argmax()])) >= 0.5:
             found += 1
     assert total > 0 and found / total >= 0.25, f"found {found} of {total} objects"
+
+
+def test_the_real_entry_point_exits_with_the_right_code_after_torch_is_loaded(tmp_path, model):
+    """``icm3d`` skips the interpreter teardown once torch is loaded (``cli.app._exit``): the
+    outputs must be complete and the exit codes those of the command."""
+    import subprocess
+    import sys
+
+    src = scan_file(tmp_path / "s.ply", seed=5)
+    bad = tmp_path / "bad.ply"
+    bad.write_text("not a ply")
+    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", "-m", str(model)]
+    done = subprocess.run([*args, str(src), "-o", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    doc = json.loads((tmp_path / "out" / "s.icm3d.json").read_text())
+    assert doc["num_points"] == read_scan(src).num_points == read_scan(tmp_path / "out" / "s.icm3d.ply").num_points
+    some = subprocess.run([*args, str(src), str(bad), "-o", str(tmp_path / "out2")], capture_output=True, text=True,
+                          timeout=300)
+    assert some.returncode == 1 and "bad.ply" in some.stderr
+    assert json.loads((tmp_path / "out2" / "summary.json").read_text())["num_failed"] == 1

@@ -149,21 +149,6 @@ def test_the_random_network_path_is_deterministic(model_folder):
     assert set(np.unique(a.semantic)) <= set(range(model.config.num_classes))
 
 
-def test_prefetch_workers_give_the_same_labels(model_folder):
-    """Neighbourhoods computed ahead in a worker process are the in-process ones: same output."""
-    from icm3d_cli.pipeline.models import open_model
-
-    model = open_model(model_folder)
-    scan, _, _ = box_room(seed=5, encode=False)
-    inline, t0 = segment_scan(scan, model, SegmentOptions(batch_size=1, prefetch_workers=0))
-    ahead, t1 = segment_scan(scan, model, SegmentOptions(batch_size=1, prefetch_workers=1))
-    assert t0["blocks"] >= 3  # enough batches for the worker to be used
-    assert (inline.instance == ahead.instance).all() and (inline.score == ahead.score).all()
-    assert (inline.semantic == ahead.semantic).all()
-    with pytest.raises(UsageError, match="prefetch"):
-        SegmentOptions(prefetch_workers=-1)
-
-
 def test_options_are_checked_and_resolved(model_folder):
     from icm3d_cli.pipeline.models import open_model
 

@@ -63,4 +63,31 @@ def main() -> None:
     # glibc would hand each forward's multi-MB buffers back to the system and page-fault them in
     # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
     keep_freed_memory()
-    app()
+    try:
+        app()
+    except SystemExit as e:
+        _exit(e.code)
+
+
+def _exit(code: object) -> None:
+    """Exit with ``code`` as ``sys.exit`` would; once torch is loaded, without tearing the
+    interpreter down. Every output is written and closed by then (atomic writes, helper
+    processes shut down); the teardown only frees memory the system takes back anyway, and
+    with torch loaded it costs 0.7-1 s (``python -c "import torch"``: 2.4-2.5 s, with
+    ``os._exit(0)`` after the import: 1.4-1.9 s)."""
+    import logging
+    import sys
+
+    if "torch" not in sys.modules:
+        sys.exit(code)
+    if code is None:
+        status = 0
+    elif isinstance(code, int):
+        status = code
+    else:  # sys.exit("message") prints the message and exits with 1
+        print(code, file=sys.stderr)
+        status = 1
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)

@@ -77,7 +77,7 @@ def segment(
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
-    prefetch: Annotated[int, typer.Option("--prefetch", help="Processes computing the next blocks' neighbourhoods while the network runs (try 1 on a machine with spare cores; ignored with --workers > 1).")] = 0,
+    block_workers: Annotated[int | None, typer.Option("--block-workers", help="Helper processes sharing each file's blocks with the main one; same outputs, less time on a multi-core CPU (default: 1 with 2+ cores for files of 8 MB or more, else 0; not used with --workers > 1).", show_default=False)] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
     precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,
@@ -100,19 +100,16 @@ def segment(
         from icm3d_cli.pipeline.models import resolve_model
 
         folder = resolve_model(model)  # a missing model is reported before any input is read
-        from icm3d_cli import api
-        from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch
         from icm3d_cli.pipeline.segment import SegmentOptions
         from icm3d_cli.pipeline.segment_batch import BatchOptions, plan_jobs
 
         options = SegmentOptions(block_size=block_size, stride=stride, score_threshold=score_threshold, nms_iou=nms_iou,
-                                 min_points=min_points, voxel_size=voxel_size, scale=scale, prefetch_workers=prefetch)
+                                 min_points=min_points, voxel_size=voxel_size, scale=scale)
         batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
-                             color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads)
-        plan_jobs(inputs, out_dir, recursive, preview)  # input errors before the model loads
-        configure_torch(default=INFERENCE_THREADS)
-        loaded = api.load_model(folder, device or settings.device, precision)
-        result = api.segment_files(inputs, loaded, options, batch, RichReporter())
+                             color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads,
+                             block_workers=block_workers or 0)
+        jobs = plan_jobs(inputs, out_dir, recursive, preview)  # input errors before the model loads
+        result = _run(inputs, jobs, folder, options, batch, block_workers, device or settings.device, precision)
         failed = result.failed
         done = len(result.results) - len(failed)
         if result.summary is not None:
@@ -122,3 +119,23 @@ def segment(
                 stderr.print(f"error: {len(failed)} of {len(result.results)} files failed: "
                              + ", ".join(str(r.input) for r in failed), style="red", markup=False)
             raise typer.Exit(result.exit_code())
+
+
+def _run(inputs, jobs, folder, options, batch, block_workers, device, precision):
+    """Start the block workers (before this process loads torch and the model, so that their
+    start-up overlaps ours), then segment."""
+    from icm3d_cli import api
+    from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch
+    from icm3d_cli.pipeline import block_workers as helpers
+
+    todo = [j.input for j in jobs if batch.overwrite or not j.done()]
+    count = helpers.auto_count(todo, batch.workers, device) if block_workers is None else block_workers
+    threads = settings.threads or INFERENCE_THREADS
+    workers = helpers.BlockWorkers(folder, count, precision, threads) if count and todo and batch.workers == 1 else None
+    try:
+        configure_torch(default=INFERENCE_THREADS)
+        loaded = api.load_model(folder, device, precision)
+        return api.segment_files(inputs, loaded, options, batch, RichReporter(), workers)
+    finally:
+        if workers is not None:
+            workers.close()

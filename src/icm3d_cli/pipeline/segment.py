@@ -27,6 +27,7 @@ from icm3d_cli.scan import InstanceInfo, Scan, Segmentation
 
 if TYPE_CHECKING:
     from icm3d_cli.data.blocks import BlockConfig
+    from icm3d_cli.pipeline.block_workers import BlockWorkers
     from icm3d_cli.pipeline.models import Model
 
 Progress = Callable[[int, int], None]
@@ -43,10 +44,7 @@ class SegmentOptions:
     ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
     the input's own coordinates. ``pad_blocks`` runs sparse windows through the network on all
     their padded rows (the reference; by default each sample runs alone on its distinct points,
-    with the same predictions: :class:`.prefetch.TilingInputs`; ``batch_size`` then does not
-    apply). ``prefetch_workers`` processes compute the neighbourhoods of the
-    next batches while the network runs (:mod:`.prefetch`; same outputs; off by default: on the
-    2-vCPU development machine the two processes slowed each other as much as they overlapped)."""
+    with the same predictions: :mod:`.windows`; ``batch_size`` then does not apply)."""
 
     block_size: float | None = None
     stride: float | None = None
@@ -57,7 +55,6 @@ class SegmentOptions:
     merge_voxel_size: float = 0.05
     merge_overlap: float = 0.2
     batch_size: int = 2
-    prefetch_workers: int = 0
     pad_blocks: bool = False
     seed: int = 0
     scale: float = 1.0
@@ -77,8 +74,6 @@ class SegmentOptions:
             raise UsageError(f"--scale must be a positive number, got {self.scale}")
         if self.batch_size < 1:
             raise UsageError(f"batch size must be at least 1, got {self.batch_size}")
-        if self.prefetch_workers < 0:
-            raise UsageError(f"--prefetch must be >= 0, got {self.prefetch_workers}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -192,13 +187,14 @@ def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
 
 
 def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings: dict[str, float],
-                       progress: Progress | None) -> Iterator[BlockPrediction]:
-    """Decoded predictions of every tile sample of ``sub``, in tiling order."""
+                       progress: Progress | None, workers: BlockWorkers | None) -> Iterator[BlockPrediction]:
+    """Decoded predictions of every tile sample of ``sub``, in tiling order. Adds the wall
+    seconds spent here (not in the consumer, merging) to ``timings["windows"]``."""
     from icm3d_cli.data.blocks import tile
-    from icm3d_cli.model.decode import DecodeSettings, decode_block
-    from icm3d_cli.model.network import infer
-    from icm3d_cli.pipeline.prefetch import input_batches
+    from icm3d_cli.model.decode import DecodeSettings
+    from icm3d_cli.pipeline.block_workers import ordered_batches
 
+    resumed = time.perf_counter()
     blocks = options.block_config(model)
     overrides = {k: v for k, v in (("score_threshold", options.score_threshold), ("nms_iou", options.nms_iou),
                                    ("min_points", options.min_points)) if v is not None}
@@ -210,50 +206,33 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
     timings["blocks"] = float(total)
     if progress:
         progress(0, total)
-    done = 0
-    cpu = model.device.type == "cpu"
     # the embed baseline's mean-shift weighs every row, so it needs the padded rows themselves
     pad = options.pad_blocks or model.config.paradigm == "embed"
-    batches = input_batches(tiling, model.config, options.batch_size, options.prefetch_workers, pad)
-    while True:
-        t0 = time.perf_counter()
-        batch = next(batches, None)
-        if batch is None:
-            break
-        span, feats, nb = batch.span, batch.features, batch.neighbourhoods
-        t1 = time.perf_counter()
-        if not cpu:
-            feats, nb = feats.to(model.device), nb.to(model.device)
-        pred = infer(model.network, feats, nb, model.precision)
-        if not cpu:
-            pred = _to_cpu(pred)
-        t2 = time.perf_counter()
-        sem = pred.sem_prob.float().numpy()
-        rows = feats.shape[1]
-        for i, s in enumerate(range(span.start, span.stop)):
-            instances = decode_block(pred.select(i), settings, model.config.num_cubes, batch.weights)
-            yield BlockPrediction.from_instances(tiling.indices[s, :rows], instances, sem[i])
-        t3 = time.perf_counter()
-        timings["neighbourhoods"] += t1 - t0  # computing the inputs, or waiting for a prefetch worker
-        timings["network"] += t2 - t1
-        timings["decode"] += t3 - t2
-        done += span.stop - span.start
+    stages = {"neighbourhoods": 0.0, "network": 0.0, "decode": 0.0}
+    for arrays, results in ordered_batches(tiling, model, settings, options.batch_size, pad, stages, workers):
         if progress:
-            progress(done, total)
-
-
-def _to_cpu(pred):
-    return pred.map(lambda t: t.float().cpu())
+            progress(arrays.stop, total)
+        for s, result in zip(range(arrays.start, arrays.stop), results):
+            prediction = BlockPrediction.from_instances(tiling.indices[s, :len(result.semantic)], result.instances,
+                                                        result.semantic)
+            timings["windows"] += time.perf_counter() - resumed
+            yield prediction
+            resumed = time.perf_counter()
+    timings.update(stages)
+    timings["windows"] += time.perf_counter() - resumed
 
 
 def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOptions(),
-                 progress: Progress | None = None) -> tuple[Segmentation, dict[str, float]]:
-    """Instances and classes for every point of ``scan``; returns the segmentation and the
-    seconds spent per stage in this process (``neighbourhoods``: computing the network inputs, or
-    waiting for them with prefetch workers), the number of blocks, ``blocks``, and of thinned
-    points, ``kept``."""
-    timings = {"thin": 0.0, "tile": 0.0, "neighbourhoods": 0.0, "network": 0.0, "decode": 0.0, "merge": 0.0,
-               "blocks": 0.0, "kept": 0.0}
+                 progress: Progress | None = None, workers: BlockWorkers | None = None
+                 ) -> tuple[Segmentation, dict[str, float]]:
+    """Instances and classes for every point of ``scan``; ``workers`` (:mod:`.block_workers`)
+    share the blocks, with the same result. Returns the segmentation and timings: wall seconds
+    of ``thin``, ``tile``, ``windows`` (tiling and every block through network and decoder) and
+    ``merge``; ``neighbourhoods``, ``network`` and ``decode``: seconds per stage summed over the
+    processes (``helper_samples``: the samples block workers did); the number of blocks,
+    ``blocks``, and of thinned points, ``kept``."""
+    timings = {"thin": 0.0, "tile": 0.0, "windows": 0.0, "neighbourhoods": 0.0, "network": 0.0, "decode": 0.0,
+               "merge": 0.0, "blocks": 0.0, "kept": 0.0}
     n = scan.num_points
     mask = scan.finite_mask()
     instance = np.zeros(n, np.int32)
@@ -271,12 +250,11 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])
     timings["thin"] = time.perf_counter() - t0
     timings["kept"] = float(len(keep))
-    blocks = _block_predictions(model, sub, options, timings, progress)
+    blocks = _block_predictions(model, sub, options, timings, progress, workers)
     t0 = time.perf_counter()
     merged = merge_blocks(sub.xyz, blocks, model.config.num_classes, voxel_size=options.merge_voxel_size,
                           overlap_threshold=options.merge_overlap, min_points=options.min_instance_points(model))
-    inner = sum(timings[k] for k in ("tile", "neighbourhoods", "network", "decode"))
-    timings["merge"] = time.perf_counter() - t0 - inner  # merging runs interleaved with the blocks
+    timings["merge"] = time.perf_counter() - t0 - timings["windows"]  # merging runs interleaved with the blocks
     t0 = time.perf_counter()
     instance[finite] = merged.instance[owner]
     semantic[finite] = merged.semantic[owner]

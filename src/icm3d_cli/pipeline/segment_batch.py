@@ -8,7 +8,9 @@ of an interrupted batch skips done files and redoes the rest. Every output is wr
 atomically. A file that fails is recorded and the batch goes on.
 
 With ``workers > 1`` files go to a pool of spawned processes; each loads the model once and uses
-``threads // workers`` torch threads. Block progress comes back through a queue.
+``threads // workers`` torch threads. Block progress comes back through a queue. Files done one at
+a time can instead share their blocks with ``block_workers`` helper processes
+(:mod:`.block_workers`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan, unit_warning
 
 if TYPE_CHECKING:
+    from icm3d_cli.pipeline.block_workers import BlockWorkers
     from icm3d_cli.pipeline.models import Model
     from icm3d_cli.scan import Scan, Segmentation
 
@@ -68,12 +71,15 @@ class BatchOptions:
     fields: str | None = None
     workers: int = 1
     threads: int | None = None
+    block_workers: int = 0
 
     def __post_init__(self) -> None:
         if self.color_by not in COLOR_BY:
             raise UsageError(f"--color-by must be one of {', '.join(COLOR_BY)}, got {self.color_by!r}")
         if self.workers < 1:
             raise UsageError(f"--workers must be at least 1, got {self.workers}")
+        if self.block_workers < 0:
+            raise UsageError(f"--block-workers must be at least 0, got {self.block_workers}")
 
 
 @dataclass
@@ -237,8 +243,9 @@ def _existing(job: Job) -> FileResult:
 
 
 def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOptions,
-                 progress=None) -> FileResult:
-    """Read, segment and write one job; errors become a failed :class:`FileResult`."""
+                 progress=None, workers: BlockWorkers | None = None) -> FileResult:
+    """Read, segment and write one job (its blocks shared with ``workers``); errors become a
+    failed :class:`FileResult`."""
     from icm3d_cli.io import read_scan, write_scan
     from icm3d_cli.io.atomic import write_bytes_atomic
     from icm3d_cli.pipeline.summary import scan_summary
@@ -253,7 +260,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
         message = unit_warning(scan.xyz, options.scale)
         if message:
             log.warning("%s: %s", job.input, message)
-        segmentation, timings = segment_scan(scan, model, options, progress)
+        segmentation, timings = segment_scan(scan, model, options, progress, workers)
         result.instances = len(segmentation.instances)
         write_scan(job.ply, coloured_scan(scan, segmentation, batch.color_by), segmentation, overwrite=True)
         if job.png is not None:
@@ -332,8 +339,7 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
                              initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
         pending = {}
         for job in jobs:
-            # files already fill the cores: no neighbourhood workers of their own
-            pending[pool.submit(_worker_run, job, replace(options, prefetch_workers=0), batch)] = job
+            pending[pool.submit(_worker_run, job, options, batch)] = job
         started: set[int] = set()
         try:
             while pending:
@@ -383,13 +389,17 @@ def write_summary(path: Path, model: Model, results: Sequence[FileResult]) -> No
 
 
 def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOptions = SegmentOptions(),
-              batch: BatchOptions = BatchOptions(), reporter: Reporter | None = None) -> BatchResult:
-    """Segment every input (files, folders, globs); see the module docstring."""
+              batch: BatchOptions = BatchOptions(), reporter: Reporter | None = None,
+              workers: BlockWorkers | None = None) -> BatchResult:
+    """Segment every input (files, folders, globs); see the module docstring. Files done one
+    at a time share their blocks with ``workers`` (the caller's, started early and closed by it),
+    else with ``batch.block_workers`` helpers started here (on the CPU only)."""
     reporter = reporter or Reporter()
     jobs = plan_jobs(inputs, batch.out_dir, batch.recursive, batch.preview)
     summary = summary_path(inputs, jobs, batch.out_dir)
     results: dict[int, FileResult] = {}
     todo = []
+    own = None
     reporter.start(jobs)
     try:
         for job in jobs:
@@ -401,12 +411,19 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
         if batch.workers > 1 and len(todo) > 1:
             _run_parallel(todo, model, options, batch, reporter, results)
         else:
+            if workers is None and batch.block_workers and todo and model.device.type == "cpu":
+                from icm3d_cli.pipeline.block_workers import BlockWorkers
+
+                own = workers = BlockWorkers(model.folder, batch.block_workers, model.precision)
             for job in todo:
                 reporter.file_started(job)
-                result = segment_file(job, model, options, batch, lambda d, t, job=job: reporter.blocks(job, d, t))
+                result = segment_file(job, model, options, batch, lambda d, t, job=job: reporter.blocks(job, d, t),
+                                      workers)
                 results[job.index] = result
                 reporter.file_done(job, result)
     finally:
+        if own is not None:
+            own.close()
         reporter.close()
         ordered = [results[j.index] for j in jobs if j.index in results]
         if summary is not None and ordered:

@@ -1,0 +1,146 @@
+"""Block workers (``segment --block-workers``): helper processes that share a scan's blocks must
+leave every output as it is without them, whatever order their results come in, and a helper
+that fails or holds another model must only cost time."""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import Future
+
+import numpy as np
+import pytest
+
+from icm3d_cli.pipeline.block_workers import BlockWorkers, auto_count, ordered_batches, usable_cores
+from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+from icm3d_cli.pipeline.windows import num_batches, run_batch, window_arrays
+from tests.pipeline.test_segment_models import box_room, model_folder  # noqa: F401 (fixture)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+class _LateFuture(Future):
+    """Done only once asked for its result: the main process must work ahead meanwhile."""
+
+    def __init__(self, compute) -> None:
+        super().__init__()
+        self._compute = compute
+
+    def done(self) -> bool:
+        return False
+
+    def result(self, timeout=None):
+        return self._compute()
+
+
+class FakeWorkers:
+    """In-process stand-in for :class:`BlockWorkers`: ``capacity`` batches handed out at a time,
+    answered late (``late``) or at once."""
+
+    def __init__(self, model, capacity: int, late: bool) -> None:
+        self.model, self._capacity, self.late, self.broken = model, capacity, late, None
+        self.handed: list[int] = []
+
+    def capacity(self, model) -> int:
+        return self._capacity
+
+    def submit(self, arrays, settings) -> Future:
+        self.handed.append(arrays.start)
+
+        def compute():
+            timings: dict[str, float] = {}
+            return run_batch(self.model, arrays, settings, timings), timings
+
+        if self.late:
+            return _LateFuture(compute)
+        future: Future = Future()
+        future.set_result(compute())
+        return future
+
+
+def _same(a, b) -> bool:
+    return bool((a.instance == b.instance).all() and (a.semantic == b.semantic).all() and (a.score == b.score).all())
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from icm3d_cli.pipeline.models import open_model
+
+    return open_model("indoor-synthetic")
+
+
+@pytest.mark.parametrize("pad", [False, True])
+@pytest.mark.parametrize("late", [False, True])
+def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad, late):
+    from icm3d_cli.data.blocks import tile
+    from icm3d_cli.model.decode import DecodeSettings
+
+    scan, _, _ = box_room(seed=7, encode=False)
+    tiling = tile(scan, shipped.blocks)
+    settings = DecodeSettings.from_config(shipped.config)
+    n = num_batches(tiling, 2, pad)
+    assert n >= 6
+    alone = [(a.start, r) for a, r in ordered_batches(tiling, shipped, settings, 2, pad, {})]
+    fake = FakeWorkers(shipped, capacity=2, late=late)
+    timings: dict[str, float] = {}
+    shared = [(a.start, r) for a, r in ordered_batches(tiling, shipped, settings, 2, pad, timings, fake)]
+    assert [s for s, _ in shared] == [window_arrays(tiling, k, 2, pad).start for k in range(n)]
+    assert [s for s, _ in shared] == [s for s, _ in alone]
+    for (_, a), (_, b) in zip(alone, shared):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert np.array_equal(x.semantic, y.semantic)
+            assert [(list(i.points), i.class_id, i.score) for i in x.instances] == \
+                   [(list(i.points), i.class_id, i.score) for i in y.instances]
+    if late:  # the main process works ahead while the helpers' batches are not done
+        assert 0 < len(fake.handed) < n
+    else:  # helpers that answer at once get every batch
+        assert len(fake.handed) == n
+    assert timings["helper_samples"] == sum(min(s + (2 if pad else 1), len(tiling)) - s for s in fake.handed)
+
+
+def test_block_workers_give_the_same_labels_and_survive_a_dead_helper(shipped):
+    scan, _, _ = box_room(seed=8, room=(4.0, 3.0), encode=False)
+    alone, t_alone = segment_scan(scan, shipped, SegmentOptions())
+    with BlockWorkers(shipped.folder, 1) as helpers:
+        deadline = time.monotonic() + 120
+        while not helpers.capacity(shipped):  # started, holding the same model
+            assert time.monotonic() < deadline, "the block worker did not start"
+            time.sleep(0.05)
+        shared, timings = segment_scan(scan, shipped, SegmentOptions(), workers=helpers)
+        assert _same(alone, shared) and len(alone.instances) > 0
+        assert 0 < timings["helper_samples"] <= timings["blocks"] == t_alone["blocks"]
+        for process in list(helpers._pool._processes.values()):  # noqa: SLF001 - kill it from outside
+            process.kill()
+            process.join()
+        again, timings = segment_scan(scan, shipped, SegmentOptions(), workers=helpers)
+        assert _same(alone, again)
+        assert helpers.broken and "failed" in helpers.broken
+        assert helpers.capacity(shipped) == 0
+
+
+def test_helpers_holding_another_model_are_not_used(shipped):
+    workers = BlockWorkers.__new__(BlockWorkers)  # no processes: only the start-up answer matters
+    started: Future = Future()
+    started.set_result("not-the-same-sha256")
+    workers._started, workers.broken, workers.count = [started], None, 1
+    assert workers.capacity(shipped) == 0 and "another model" in workers.broken
+    failed: Future = Future()
+    failed.set_exception(RuntimeError("no such folder"))
+    workers._started, workers.broken = [failed], None
+    assert workers.capacity(shipped) == 0 and "no such folder" in workers.broken
+
+
+def test_the_default_count_needs_a_large_file_spare_cores_and_one_file_at_a_time(tmp_path):
+    small, large = tmp_path / "small.ply", tmp_path / "large.ply"
+    small.write_bytes(b"x" * 1000)
+    with open(large, "wb") as f:
+        f.truncate(9 << 20)
+    assert auto_count([small]) == 0
+    assert auto_count([small, large]) == (1 if usable_cores() >= 2 else 0)
+    assert auto_count([large], file_workers=2) == 0
+    assert auto_count([large], device="cuda") == 0
+    assert auto_count([tmp_path / "missing.ply"]) == 0
+    with pytest.raises(ValueError):
+        BlockWorkers(tmp_path, 0)
+    assert os.path.getsize(large) == 9 << 20
