@@ -13,7 +13,9 @@ Each scan is written to a PLY first (not timed); then ``icm3d --quiet segment SC
 runs in a fresh process (``--threads`` passed on: on a busy machine ``--threads 1`` is much
 faster, as torch's threads otherwise wait on each other). ``wall`` is that process's whole life (Python and torch start-up
 included), ``file`` is the time from reading the scan to its outputs written (the JSON's
-``timings.total``), ``peak`` the process's maximum resident memory. The model is ``--model``, else
+``timings.total``), ``windows`` the wall time of its blocks through network and decoder (the
+CPU seconds of ``network`` and ``neighbourhoods`` are summed over the block workers, if any),
+``peak`` the process's maximum resident memory and ``helper peak`` its largest block worker's. The model is ``--model``, else
 ``models/indoor-synthetic``, else an untrained network of the default architecture (PointNet++,
 4096 points per block; it finds no instances, so decoding and merging cost less than with a
 trained model). ``--json`` writes the rows, ``--png`` plots seconds and peak memory over scan size.
@@ -52,15 +54,23 @@ def default_model(folder: Path) -> Path:
 
 # The CLI in a fresh interpreter that writes its own peak memory (VmHWM: the high-water mark of
 # this process's address space, which starts afresh at exec; getrusage's maxrss would include
-# the benchmark process's own memory at fork time).
+# the benchmark process's own memory at fork time) and the largest of its block workers' (their
+# maxrss: they are spawned while the CLI is still small). The CLI ends with os._exit once torch
+# is loaded, so the wrapper writes them from there (or at exit, for runs that never load torch).
 PEAK_WRAPPER = """
-import atexit, os, sys
+import atexit, os, resource, sys
 def peak():
     with open('/proc/self/status') as f:
         kb = next(line.split()[1] for line in f if line.startswith('VmHWM'))
+    helpers = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     with open(os.environ['ICM3D_BENCH_PEAK'], 'w') as f:
-        f.write(kb)
+        f.write(f"{kb} {helpers}")
 atexit.register(peak)
+real_exit = os._exit
+def fast_exit(code):
+    peak()
+    real_exit(code)
+os._exit = fast_exit
 sys.argv = ['icm3d'] + sys.argv[1:]
 from icm3d_cli.cli.app import main
 main()
@@ -77,7 +87,8 @@ def run_case(scan_path: Path, model: Path, out: Path, threads: int | None, extra
     if proc.returncode != 0:
         raise SystemExit(f"segment failed: {proc.stderr.decode()}")
     doc = json.loads((out / (scan_path.stem + ".icm3d.json")).read_text())
-    return {"wall": wall, "peak_gb": int(peak_file.read_text()) / 2**20, "doc": doc}
+    main_kb, helpers_kb = (int(v) for v in peak_file.read_text().split())
+    return {"wall": wall, "peak_gb": main_kb / 2**20, "helper_peak_gb": helpers_kb / 2**20, "doc": doc}
 
 
 def main() -> None:
@@ -103,8 +114,9 @@ def main() -> None:
         model = args.model or default_model(tmp_path)
         print(f"model: {model}; threads: {args.threads or 'default'}; segment options: {args.segment_args or '-'}; "
               f"load: {os.getloadavg()[0]:.2f}")
-        print("| series | room (m) | points | network points | blocks | file (s) | wall (s) | network (s) | neighbourhoods (s) | peak (GB) |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("| series | room (m) | points | network points | blocks | file (s) | wall (s) | windows (s) | "
+              "network (CPU s) | neighbourhoods (CPU s) | helper samples | peak (GB) | helper peak (GB) |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for series, size, n in cases:
             scan = generate_scan("indoor", 0, 0, num_points=n, room_size=(size[0], size[1]))
             path = tmp_path / f"{series}-{n}.ply"
@@ -114,12 +126,15 @@ def main() -> None:
             doc = result["doc"]
             t = doc["timings"]
             print(f"| {series} | {size[0]:.2f} x {size[1]:.2f} | {doc['num_points']:,} | {doc['num_network_points']:,} | "
-                  f"{doc['num_blocks']} | {t['total']:.1f} | {result['wall']:.1f} | {t['network']:.1f} | "
-                  f"{t['neighbourhoods']:.1f} | {result['peak_gb']:.2f} |", flush=True)
+                  f"{doc['num_blocks']} | {t['total']:.1f} | {result['wall']:.1f} | {t['windows']:.1f} | "
+                  f"{t['network']:.1f} | {t['neighbourhoods']:.1f} | {t.get('helper_samples', 0):.0f} | "
+                  f"{result['peak_gb']:.2f} | {result['helper_peak_gb']:.2f} |", flush=True)
             rows.append({"series": series, "room_m": list(size), "points": doc["num_points"],
                          "network_points": doc["num_network_points"], "blocks": doc["num_blocks"],
-                         "file_s": t["total"], "wall_s": result["wall"], "network_s": t["network"],
-                         "neighbourhoods_s": t["neighbourhoods"], "peak_gb": result["peak_gb"]})
+                         "file_s": t["total"], "wall_s": result["wall"], "windows_s": t["windows"],
+                         "network_cpu_s": t["network"], "neighbourhoods_cpu_s": t["neighbourhoods"],
+                         "helper_samples": t.get("helper_samples", 0), "peak_gb": result["peak_gb"],
+                         "helper_peak_gb": result["helper_peak_gb"]})
             path.unlink()
         print(f"load after: {os.getloadavg()[0]:.2f}")
     if args.json:
@@ -144,9 +159,9 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
         x = [r["points"] / 1e6 for r in pts]
         label = "one 48 m² room, denser" if series == "dense" else "larger rooms, same density"
         axes[0].plot(x, [r["file_s"] for r in pts], marker=marker, label=label)
-        axes[1].plot(x, [r["peak_gb"] for r in pts], marker=marker, label=label)
+        axes[1].plot(x, [r["peak_gb"] + r.get("helper_peak_gb", 0) for r in pts], marker=marker, label=label)
     axes[0].set(xlabel="million points", ylabel="seconds (read to written)", title="icm3d segment: time")
-    axes[1].set(xlabel="million points", ylabel="peak memory (GB)", title="icm3d segment: memory")
+    axes[1].set(xlabel="million points", ylabel="peak memory (GB, with block workers)", title="icm3d segment: memory")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend()

@@ -1,7 +1,7 @@
 """Interleaved A/B: one scan's blocks in this process alone, or shared with block workers
 (``segment --block-workers``; :mod:`icm3d_cli.pipeline.block_workers`).
 
-    .venv/bin/python bench/block_workers_ab.py [--points 1000000] [--repeat 3] [--helpers 1] [--model NAME]
+    .venv/bin/python bench/block_workers_ab.py [--points 1000000] [--repeat 3] [--helpers 1] [--start fork|spawn] [--model NAME]
 
 One synthetic 48 m² room (the 8 m x 6 m room of ``bench_segment.py``), segmented in one process
 with and without helpers in turn, ``--repeat`` times each; the helpers are started (and have
@@ -24,6 +24,7 @@ def main() -> None:
     parser.add_argument("--helpers", type=int, default=1)
     parser.add_argument("--model", default="indoor-synthetic")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--start", default="fork", choices=("fork", "spawn"), help="how helpers start (fork: before any work here)")
     args = parser.parse_args()
 
     import torch
@@ -39,7 +40,7 @@ def main() -> None:
     model = open_model(args.model)
     scan = generate_scan("indoor", 0, 0, num_points=args.points, room_size=(6.93, 6.93))
     labels = {}
-    with BlockWorkers(model.folder, args.helpers, threads=args.threads) as helpers:
+    with BlockWorkers(model, args.helpers, threads=args.threads, start=args.start) as helpers:
         while not helpers.capacity(model):  # started and holding the model
             time.sleep(0.1)
         for rep in range(args.repeat):

@@ -9,7 +9,7 @@
 semantic -1, score 0. Options are those of :class:`~icm3d_cli.pipeline.segment.SegmentOptions`
 (``score_threshold``, ``nms_iou``, ``min_points``, ``block_size``, ``stride``, ``voxel_size``,
 ``scale``...). A scan's blocks can be shared with helper processes:
-``with api.BlockWorkers(model.folder, 1) as helpers: api.segment(xyz, model=model, workers=helpers)``
+``with api.BlockWorkers(model, 1) as helpers: api.segment(xyz, model=model, workers=helpers)``
 gives the same result on two cores in less time (``segment_files`` takes ``workers=`` too).
 Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
 (``ModelError`` for a bad model folder, ``InputError`` for bad data, ``UsageError`` for bad options).

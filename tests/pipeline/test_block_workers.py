@@ -99,10 +99,14 @@ def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad
     assert timings["helper_samples"] == sum(min(s + (2 if pad else 1), len(tiling)) - s for s in fake.handed)
 
 
-def test_block_workers_give_the_same_labels_and_survive_a_dead_helper(shipped):
-    scan, _, _ = box_room(seed=8, room=(4.0, 3.0), encode=False)
-    alone, t_alone = segment_scan(scan, shipped, SegmentOptions())
-    with BlockWorkers(shipped.folder, 1) as helpers:
+@pytest.mark.parametrize("start", ["spawn", "fork"])
+def test_block_workers_give_the_same_labels_and_survive_a_dead_helper(start):
+    from icm3d_cli.pipeline.models import open_model
+
+    shipped = open_model("indoor-synthetic")  # forking is only safe before any work in this process
+    with BlockWorkers(shipped, 1, start=start) as helpers:
+        scan, _, _ = box_room(seed=8, room=(4.0, 3.0), encode=False)
+        alone, t_alone = segment_scan(scan, shipped, SegmentOptions())
         deadline = time.monotonic() + 120
         while not helpers.capacity(shipped):  # started, holding the same model
             assert time.monotonic() < deadline, "the block worker did not start"
@@ -141,6 +145,17 @@ def test_the_default_count_needs_a_large_file_spare_cores_and_one_file_at_a_time
     assert auto_count([large], file_workers=2) == 0
     assert auto_count([large], device="cuda") == 0
     assert auto_count([tmp_path / "missing.ply"]) == 0
-    with pytest.raises(ValueError):
-        BlockWorkers(tmp_path, 0)
     assert os.path.getsize(large) == 9 << 20
+
+
+def test_block_workers_are_checked(shipped):
+    from dataclasses import replace
+
+    import torch
+
+    with pytest.raises(ValueError, match="at least one"):
+        BlockWorkers(shipped, 0)
+    with pytest.raises(ValueError, match="spawn or fork"):
+        BlockWorkers(shipped, 1, start="thread")
+    with pytest.raises(ValueError, match="CPU"):
+        BlockWorkers(replace(shipped, device=torch.device("cuda")), 1)

@@ -122,19 +122,24 @@ def segment(
 
 
 def _run(inputs, jobs, folder, options, batch, block_workers, device, precision):
-    """Start the block workers (before this process loads torch and the model, so that their
-    start-up overlaps ours), then segment."""
+    """Load the model, start the block workers (forked on Linux, right after the model is loaded
+    and before any scan is read: see ``BlockWorkers``), then segment."""
+    import sys
+
     from icm3d_cli import api
     from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch
     from icm3d_cli.pipeline import block_workers as helpers
 
     todo = [j.input for j in jobs if batch.overwrite or not j.done()]
     count = helpers.auto_count(todo, batch.workers, device) if block_workers is None else block_workers
-    threads = settings.threads or INFERENCE_THREADS
-    workers = helpers.BlockWorkers(folder, count, precision, threads) if count and todo and batch.workers == 1 else None
+    configure_torch(default=INFERENCE_THREADS)
+    loaded = api.load_model(folder, device, precision)
+    workers = None
+    if count and todo and batch.workers == 1 and loaded.device.type == "cpu":
+        threads = settings.threads or INFERENCE_THREADS
+        start = "fork" if sys.platform.startswith("linux") and threads == 1 else "spawn"
+        workers = helpers.BlockWorkers(loaded, count, threads, start)
     try:
-        configure_torch(default=INFERENCE_THREADS)
-        loaded = api.load_model(folder, device, precision)
         return api.segment_files(inputs, loaded, options, batch, RichReporter(), workers)
     finally:
         if workers is not None:

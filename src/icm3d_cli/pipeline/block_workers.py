@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 AUTO_MIN_BYTES = 8 << 20  # ``--block-workers`` by default only for files this large (about 350k points)
 BATCHES_PER_HELPER = 2  # handed out ahead, so a helper has the next batch when it finishes one
 MAX_AHEAD = 64  # batches the main process computes ahead of the one merging waits for
+HELPER_TIMEOUT = 120.0  # seconds to wait for a helper's batch (one takes well under a second) before doing it here
 
 _HELPER: dict[str, Any] = {}
 
@@ -59,22 +60,32 @@ def auto_count(paths: list[os.PathLike[str]], file_workers: int = 1, device: str
     return int(any(size >= AUTO_MIN_BYTES for size in sizes))
 
 
-def _init(folder: str, precision: str, threads: int) -> None:
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
-    os.environ["OMP_NUM_THREADS"] = str(threads)  # the k-d tree's OpenMP threads, read at its import
+def _quiet(threads: int) -> None:
     import logging
+    import signal
 
     import torch
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    torch.set_num_threads(threads)
+    logging.getLogger("icm3d").addHandler(logging.NullHandler())
+
+
+def _init(folder: str, precision: str, threads: int) -> None:
+    """A spawned helper: a fresh interpreter opening the model folder."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # the k-d tree's OpenMP threads, read at its import
     from icm3d_cli.allocator import keep_freed_memory
     from icm3d_cli.pipeline.models import open_model
 
     keep_freed_memory()
-    torch.set_num_threads(threads)
-    logging.getLogger("icm3d").addHandler(logging.NullHandler())
+    _quiet(threads)
     _HELPER["model"] = open_model(folder, "cpu", precision)
+
+
+def _init_forked(model: Model, threads: int) -> None:
+    """A forked helper: the parent's model, inherited (the allocator settings are too)."""
+    _quiet(threads)
+    _HELPER["model"] = model
 
 
 def _ready() -> str:
@@ -89,18 +100,33 @@ def _run(arrays: WindowArrays, settings: DecodeSettings) -> tuple[list[WindowRes
 
 
 class BlockWorkers:
-    """``count`` spawned helper processes with the model of ``folder`` on the CPU; start them
-    early, use them with :meth:`batches`, :meth:`close` them at the end (or use ``with``)."""
+    """``count`` helper processes with ``model`` on the CPU; use them with
+    :func:`ordered_batches` (or ``segment_scan(..., workers=)``), :meth:`close` them at the end
+    (or use ``with``), and keep them for all the scans of a run.
 
-    def __init__(self, folder: str | os.PathLike[str], count: int, precision: str = "fp32", threads: int = 1) -> None:
+    ``start="spawn"`` (the default) starts fresh interpreters that import torch and open the
+    model's folder themselves (2-3 s before they take work; they refuse work if the folder's
+    weights are not ``model``'s). ``start="fork"`` (Linux) copies this process and its loaded
+    model at once, but is only safe before this process has run OpenMP code (neighbour searches,
+    Open3D, torch on several threads), whose thread pools a forked child cannot use: the CLI
+    forks its helpers right after loading the model, before reading any scan."""
+
+    def __init__(self, model: Model, count: int, threads: int = 1, start: str = "spawn") -> None:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         if count < 1:
             raise ValueError(f"need at least one block worker, got {count}")
+        if model.device.type != "cpu":
+            raise ValueError(f"block workers run on the CPU, not beside a model on {model.device}")
+        if start not in ("spawn", "fork"):
+            raise ValueError(f"start must be spawn or fork, got {start!r}")
         self.count = count
-        self._pool = ProcessPoolExecutor(count, mp_context=mp.get_context("spawn"), initializer=_init,
-                                         initargs=(str(folder), precision, threads))
+        if start == "fork":
+            init, args = _init_forked, (model, threads)
+        else:
+            init, args = _init, (str(model.folder), model.precision, threads)
+        self._pool = ProcessPoolExecutor(count, mp_context=mp.get_context(start), initializer=init, initargs=args)
         self._started = [self._pool.submit(_ready) for _ in range(count)]
         self.broken: str | None = None  # why the helpers are no longer used, once they fail
 
@@ -148,8 +174,8 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
                     timings: dict[str, float], workers: BlockWorkers | None = None
                     ) -> Iterator[tuple[WindowArrays, list[WindowResult]]]:
     """Every batch of ``tiling`` with its decoded windows, in tiling order, shared with
-    ``workers`` when given (a batch whose helper fails is done here instead, and the helpers
-    are not used again: ``workers.broken`` says why). Adds the seconds per stage to ``timings`` (summed over the processes:
+    ``workers`` when given (a batch whose helper fails, or takes more than HELPER_TIMEOUT, is
+    done here instead, and the helpers are not used again: ``workers.broken`` says why). Adds the seconds per stage to ``timings`` (summed over the processes:
     CPU time, not wall time) and the number of samples the helpers did, ``helper_samples``."""
     from icm3d_cli.pipeline.windows import num_batches, run_batch, window_arrays
 
@@ -178,7 +204,7 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
                 if future.done() or assigned == n or len(done) >= MAX_AHEAD:
                     del handed[k]
                     try:
-                        results, extra = future.result()
+                        results, extra = future.result(timeout=HELPER_TIMEOUT)
                     except Exception as e:  # noqa: BLE001 - a helper died: do its batch here
                         workers.broken = f"block worker failed: {type(e).__name__}: {e}"
                         results = run_batch(model, arrays, settings, timings)

@@ -414,7 +414,7 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
             if workers is None and batch.block_workers and todo and model.device.type == "cpu":
                 from icm3d_cli.pipeline.block_workers import BlockWorkers
 
-                own = workers = BlockWorkers(model.folder, batch.block_workers, model.precision)
+                own = workers = BlockWorkers(model, batch.block_workers)
             for job in todo:
                 reporter.file_started(job)
                 result = segment_file(job, model, options, batch, lambda d, t, job=job: reporter.blocks(job, d, t),
