@@ -159,3 +159,28 @@ def test_block_workers_are_checked(shipped):
         BlockWorkers(shipped, 1, start="thread")
     with pytest.raises(ValueError, match="CPU"):
         BlockWorkers(replace(shipped, device=torch.device("cuda")), 1)
+
+
+def test_a_helper_that_stops_answering_costs_only_the_timeout(monkeypatch):
+    import signal
+
+    from icm3d_cli.pipeline import block_workers
+    from icm3d_cli.pipeline.models import open_model
+
+    shipped = open_model("indoor-synthetic")
+    helpers = BlockWorkers(shipped, 1, start="fork")
+    try:
+        while not helpers.capacity(shipped):
+            time.sleep(0.05)
+        for process in helpers._pool._processes.values():  # noqa: SLF001
+            os.kill(process.pid, signal.SIGSTOP)
+        monkeypatch.setattr(block_workers, "HELPER_TIMEOUT", 1.0)
+        scan, _, _ = box_room(seed=9, encode=False)
+        alone, _ = segment_scan(scan, shipped, SegmentOptions())
+        shared, _ = segment_scan(scan, shipped, SegmentOptions(), workers=helpers)
+        assert _same(alone, shared)
+        assert helpers.broken and "Timeout" in helpers.broken
+    finally:
+        t0 = time.monotonic()
+        helpers.close()
+        assert time.monotonic() - t0 < 30  # the stopped helper is killed, not waited for

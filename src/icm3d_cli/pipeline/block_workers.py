@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from icm3d_cli.pipeline.models import Model
     from icm3d_cli.pipeline.windows import WindowArrays, WindowResult
 
-AUTO_MIN_BYTES = 8 << 20  # ``--block-workers`` by default only for files this large (about 350k points)
+AUTO_MIN_BYTES = 1 << 20  # ``--block-workers`` by default only for files this large (about 45k points)
 BATCHES_PER_HELPER = 2  # handed out ahead, so a helper has the next batch when it finishes one
 MAX_AHEAD = 64  # batches the main process computes ahead of the one merging waits for
 HELPER_TIMEOUT = 120.0  # seconds to wait for a helper's batch (one takes well under a second) before doing it here
@@ -137,6 +137,9 @@ class BlockWorkers:
         self.close()
 
     def close(self) -> None:
+        if self.broken:  # a helper that stopped answering would never take the exit sentinel
+            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+                process.kill()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
     def capacity(self, model: Model) -> int:
