@@ -134,9 +134,11 @@ def segment_section(seg: dict) -> list[str]:
     lines = ["## Whole scans: scaling over scan size", "",
              f"Command: `.venv/bin/python bench/bench_segment.py --threads {seg['threads']} --json ... --png docs/segment-scaling.png` "
              f"(model {Path(seg['model']).name}).", "", "![scaling](segment-scaling.png)", "",
-             "| series | points | network points | blocks | seconds (read to written) | wall (s) | peak (GB) |", "|---|---|---|---|---|---|---|"]
+             "| series | points | network points | blocks | seconds (read to written) | wall (s) | peak (GB) | block worker peak (GB) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in seg["rows"]:
-        lines.append(f"| {r['series']} | {r['points']:,} | {r['network_points']:,} | {r['blocks']} | {r['file_s']:.1f} | {r['wall_s']:.1f} | {r['peak_gb']:.2f} |")
+        lines.append(f"| {r['series']} | {r['points']:,} | {r['network_points']:,} | {r['blocks']} | {r['file_s']:.1f} | "
+                     f"{r['wall_s']:.1f} | {r['peak_gb']:.2f} | {r.get('helper_peak_gb', 0.0):.2f} |")
     return lines + [""]
 
 
