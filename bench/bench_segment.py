@@ -14,8 +14,9 @@ runs in a fresh process (``--threads`` passed on: on a busy machine ``--threads 
 faster, as torch's threads otherwise wait on each other). ``wall`` is that process's whole life (Python and torch start-up
 included), ``file`` is the time from reading the scan to its outputs written (the JSON's
 ``timings.total``), ``windows`` the wall time of its blocks through network and decoder (the
-CPU seconds of ``network`` and ``neighbourhoods`` are summed over the block workers, if any),
-``peak`` the process's maximum resident memory and ``helper peak`` its largest block worker's. The model is ``--model``, else
+seconds of ``network`` and ``neighbourhoods`` are summed over the block workers, if any),
+``peak`` the process's maximum resident memory and ``helper peak`` its largest block worker's
+(including the pages it shares with the main process). The model is ``--model``, else
 ``models/indoor-synthetic``, else an untrained network of the default architecture (PointNet++,
 4096 points per block; it finds no instances, so decoding and merging cost less than with a
 trained model). ``--json`` writes the rows, ``--png`` plots seconds and peak memory over scan size.
@@ -54,9 +55,10 @@ def default_model(folder: Path) -> Path:
 
 # The CLI in a fresh interpreter that writes its own peak memory (VmHWM: the high-water mark of
 # this process's address space, which starts afresh at exec; getrusage's maxrss would include
-# the benchmark process's own memory at fork time) and the largest of its block workers' (their
-# maxrss: they are spawned while the CLI is still small). The CLI ends with os._exit once torch
-# is loaded, so the wrapper writes them from there (or at exit, for runs that never load torch).
+# the benchmark process's own memory at fork time) and the largest of its block workers' maxrss
+# (forked from the CLI after the model loaded, so it counts the pages they share with it: an
+# upper bound of what they add). The CLI ends with os._exit once torch is loaded, so the wrapper
+# writes them from there (or at exit, for runs that never load torch).
 PEAK_WRAPPER = """
 import atexit, os, resource, sys
 def peak():
@@ -115,7 +117,7 @@ def main() -> None:
         print(f"model: {model}; threads: {args.threads or 'default'}; segment options: {args.segment_args or '-'}; "
               f"load: {os.getloadavg()[0]:.2f}")
         print("| series | room (m) | points | network points | blocks | file (s) | wall (s) | windows (s) | "
-              "network (CPU s) | neighbourhoods (CPU s) | helper samples | peak (GB) | helper peak (GB) |")
+              "network (s, summed) | neighbourhoods (s, summed) | helper samples | peak (GB) | helper peak (GB) |")
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for series, size, n in cases:
             scan = generate_scan("indoor", 0, 0, num_points=n, room_size=(size[0], size[1]))
@@ -132,7 +134,7 @@ def main() -> None:
             rows.append({"series": series, "room_m": list(size), "points": doc["num_points"],
                          "network_points": doc["num_network_points"], "blocks": doc["num_blocks"],
                          "file_s": t["total"], "wall_s": result["wall"], "windows_s": t["windows"],
-                         "network_cpu_s": t["network"], "neighbourhoods_cpu_s": t["neighbourhoods"],
+                         "network_s": t["network"], "neighbourhoods_s": t["neighbourhoods"],
                          "helper_samples": t.get("helper_samples", 0), "peak_gb": result["peak_gb"],
                          "helper_peak_gb": result["helper_peak_gb"]})
             path.unlink()

@@ -3,10 +3,11 @@
 
     .venv/bin/python bench/block_workers_ab.py [--points 1000000] [--repeat 3] [--helpers 1] [--start fork|spawn] [--model NAME]
 
-One synthetic 48 m² room (the 8 m x 6 m room of ``bench_segment.py``), segmented in one process
+One synthetic 48 m² room (6.93 m x 6.93 m, the area of the 8 m x 6 m room of
+``bench_segment.py``), segmented in one process
 with and without helpers in turn, ``--repeat`` times each; the helpers are started (and have
 opened the model) before the first timed run. Prints the wall seconds of each run and of its
-``windows`` stage (every block through network and decoder), the CPU seconds per stage summed
+``windows`` stage (every block through network and decoder), the seconds per stage summed
 over the processes, the samples the helpers took, and whether the labels are identical (they
 must be). Run with ``OMP_NUM_THREADS=1`` to keep this process's k-d tree searches on one thread.
 """
@@ -49,9 +50,9 @@ def main() -> None:
                 seg, timings = segment_scan(scan, model, SegmentOptions(), workers=helpers if shared else None)
                 seconds = time.perf_counter() - t0
                 labels[shared] = seg
-                cpu = " ".join(f"{k} {timings[k]:.2f}" for k in ("neighbourhoods", "network", "decode"))
+                stages = " ".join(f"{k} {timings[k]:.2f}" for k in ("neighbourhoods", "network", "decode"))
                 name = f"{args.helpers} helper(s)" if shared else "alone      "
-                print(f"run {rep + 1} {name} {seconds:6.2f} s, windows {timings['windows']:5.2f} s  (CPU s: {cpu}; "
+                print(f"run {rep + 1} {name} {seconds:6.2f} s, windows {timings['windows']:5.2f} s  (summed s: {stages}; "
                       f"helpers took {timings.get('helper_samples', 0):.0f} of {timings['blocks']:.0f} samples)", flush=True)
     a, b = labels[False], labels[True]
     same = (a.instance == b.instance).all() and (a.semantic == b.semantic).all() and (a.score == b.score).all()

@@ -37,8 +37,8 @@ class FakeWorkers:
     """In-process stand-in for :class:`BlockWorkers`: ``capacity`` batches handed out at a time,
     answered late (``late``) or at once."""
 
-    def __init__(self, model, capacity: int, late: bool) -> None:
-        self.model, self._capacity, self.late, self.broken = model, capacity, late, None
+    def __init__(self, model, capacity: int, late: bool, fail: frozenset[int] = frozenset()) -> None:
+        self.model, self._capacity, self.late, self.fail, self.broken = model, capacity, late, fail, None
         self.handed: list[int] = []
 
     def capacity(self, model) -> int:
@@ -48,13 +48,18 @@ class FakeWorkers:
         self.handed.append(arrays.start)
 
         def compute():
+            if arrays.start in self.fail:
+                raise ValueError("this batch fails in the helper")
             timings: dict[str, float] = {}
             return run_batch(self.model, arrays, settings, timings), timings
 
         if self.late:
             return _LateFuture(compute)
         future: Future = Future()
-        future.set_result(compute())
+        try:
+            future.set_result(compute())
+        except ValueError as e:
+            future.set_exception(e)
         return future
 
 
@@ -69,19 +74,29 @@ def shipped():
     return open_model("indoor-synthetic")
 
 
-@pytest.mark.parametrize("pad", [False, True])
-@pytest.mark.parametrize("late", [False, True])
-def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad, late):
+_ALONE: dict = {}
+
+
+@pytest.mark.parametrize("pad,late,ahead,fail", [(False, False, 64, ()), (False, True, 64, ()), (False, True, 1, ()),
+                                                 (False, False, 64, (2, 5)), (True, True, 64, ())])
+def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad, late, ahead, fail, monkeypatch):
+    """Helpers answering at once or late, the main process allowed to work one batch ahead or
+    many, batches failing in the helper (done in the main process instead): same results."""
     from icm3d_cli.data.blocks import tile
     from icm3d_cli.model.decode import DecodeSettings
+    from icm3d_cli.pipeline import block_workers
 
-    scan, _, _ = box_room(seed=7, encode=False)
+    monkeypatch.setattr(block_workers, "MAX_AHEAD", ahead)
+    scan, _, _ = box_room(seed=7, room=(2.5, 2.0), encode=False)
     tiling = tile(scan, shipped.blocks)
     settings = DecodeSettings.from_config(shipped.config)
     n = num_batches(tiling, 2, pad)
     assert n >= 6
-    alone = [(a.start, r) for a, r in ordered_batches(tiling, shipped, settings, 2, pad, {})]
-    fake = FakeWorkers(shipped, capacity=2, late=late)
+    if pad not in _ALONE:
+        _ALONE[pad] = [(a.start, r) for a, r in ordered_batches(tiling, shipped, settings, 2, pad, {})]
+    alone = _ALONE[pad]
+    size = 2 if pad else 1
+    fake = FakeWorkers(shipped, capacity=2, late=late, fail=frozenset(size * k for k in fail))
     timings: dict[str, float] = {}
     shared = [(a.start, r) for a, r in ordered_batches(tiling, shipped, settings, 2, pad, timings, fake)]
     assert [s for s, _ in shared] == [window_arrays(tiling, k, 2, pad).start for k in range(n)]
@@ -94,9 +109,11 @@ def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad
                    [(list(i.points), i.class_id, i.score) for i in y.instances]
     if late:  # the main process works ahead while the helpers' batches are not done
         assert 0 < len(fake.handed) < n
-    else:  # helpers that answer at once get every batch
-        assert len(fake.handed) == n
-    assert timings["helper_samples"] == sum(min(s + (2 if pad else 1), len(tiling)) - s for s in fake.handed)
+    else:  # helpers that answer at once get every batch but the first, which the main process takes
+        assert len(fake.handed) == n - 1 and window_arrays(tiling, 0, 2, pad).start not in fake.handed
+    answered = [s for s in fake.handed if s not in fake.fail]
+    assert timings["helper_samples"] == sum(min(s + size, len(tiling)) - s for s in answered)
+    assert fake.broken is None  # a batch failing in a helper does not retire the helpers
 
 
 @pytest.mark.parametrize("start", ["spawn", "fork"])
@@ -125,10 +142,15 @@ def test_block_workers_give_the_same_labels_and_survive_a_dead_helper(start):
 
 def test_helpers_holding_another_model_are_not_used(shipped):
     workers = BlockWorkers.__new__(BlockWorkers)  # no processes: only the start-up answer matters
-    started: Future = Future()
-    started.set_result("not-the-same-sha256")
-    workers._started, workers.broken, workers.count = [started], None, 1
-    assert workers.capacity(shipped) == 0 and "another model" in workers.broken
+    for held in (("not-the-same-sha256", shipped.precision), (shipped.sha256, "bf16")):
+        started: Future = Future()
+        started.set_result(held)
+        workers._started, workers.broken, workers.count = [started], None, 1
+        assert workers.capacity(shipped) == 0 and "another model" in workers.broken
+    started = Future()
+    started.set_result((shipped.sha256, shipped.precision))
+    workers._started, workers.broken = [started], None
+    assert workers.capacity(shipped) == 2
     failed: Future = Future()
     failed.set_exception(RuntimeError("no such folder"))
     workers._started, workers.broken = [failed], None
@@ -161,7 +183,7 @@ def test_block_workers_are_checked(shipped):
         BlockWorkers(replace(shipped, device=torch.device("cuda")), 1)
 
 
-def test_a_helper_that_stops_answering_costs_only_the_timeout(monkeypatch):
+def test_a_helper_that_stops_answering_costs_only_one_timeout(monkeypatch):
     import signal
 
     from icm3d_cli.pipeline import block_workers
@@ -174,13 +196,59 @@ def test_a_helper_that_stops_answering_costs_only_the_timeout(monkeypatch):
             time.sleep(0.05)
         for process in helpers._pool._processes.values():  # noqa: SLF001
             os.kill(process.pid, signal.SIGSTOP)
-        monkeypatch.setattr(block_workers, "HELPER_TIMEOUT", 1.0)
+        monkeypatch.setattr(block_workers, "HELPER_TIMEOUT", 4.0)
         scan, _, _ = box_room(seed=9, encode=False)
+        t0 = time.monotonic()
         alone, _ = segment_scan(scan, shipped, SegmentOptions())
+        t1 = time.monotonic()
         shared, _ = segment_scan(scan, shipped, SegmentOptions(), workers=helpers)
+        t2 = time.monotonic()
         assert _same(alone, shared)
         assert helpers.broken and "Timeout" in helpers.broken
+        # it held two batches: the second is done here at once, not after a second timeout
+        assert t2 - t1 < (t1 - t0) + 4.0 + 3.0
     finally:
         t0 = time.monotonic()
         helpers.close()
-        assert time.monotonic() - t0 < 30  # the stopped helper is killed, not waited for
+        assert time.monotonic() - t0 < 5  # the stopped helper is killed, not waited for
+
+
+@pytest.mark.skipif(not os.sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_helpers_die_with_a_killed_main_process(tmp_path):
+    """A main process killed outright (no close()) leaves no helper behind."""
+    import signal
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys, time, torch\n"
+        "torch.set_num_threads(1)\n"
+        "from icm3d_cli.pipeline.models import open_model\n"
+        "from icm3d_cli.pipeline.block_workers import BlockWorkers\n"
+        "m = open_model('indoor-synthetic')\n"
+        "w = BlockWorkers(m, 1, start='fork')\n"
+        "while not w.capacity(m): time.sleep(0.05)\n"
+        "print(*[p.pid for p in w._pool._processes.values()], flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    main = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in main.stdout.readline().split()]
+        assert pids
+    finally:
+        main.send_signal(signal.SIGKILL)
+        main.wait()
+    deadline = time.monotonic() + 10
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [p for p in pids if _running(p)]
+    assert not alive
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except OSError:
+        return False

@@ -88,6 +88,9 @@ def _exit(code: object) -> None:
         print(code, file=sys.stderr)
         status = 1
     logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (``icm3d ... | head``) or stream
+            pass
     os._exit(status)

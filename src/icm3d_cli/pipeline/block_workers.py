@@ -6,9 +6,8 @@ process hands a batch to a helper while one has room (two batches each, so a hel
 for the next), computes the following batches itself meanwhile, and uses every result in tiling
 order, so block merging sees exactly what a run without helpers sees: the outputs are the same
 (tested). A helper takes batches only once it has started (a spawned process imports torch and
-opens the model, 2-3 s on the development machine), so the main process never waits for one
-that is still starting; start helpers early (the CLI does, before it loads its own model) and
-keep them for all the files of a run.
+opens the model, 2-3 s on the development machine; a forked one is ready at once), so the main
+process never waits for one that is still starting; keep helpers for all the files of a run.
 
 Why processes, and whole batches: the Python parts of the network and of the neighbourhood code
 hold the GIL, so a thread computing neighbourhoods beside the network doubled the network's
@@ -20,8 +19,12 @@ share of all the work on its own memory (docs/BENCHMARKS.md, "Block workers").
 from __future__ import annotations
 
 import os
+import sys
+import time
 from collections.abc import Iterator
 from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -34,6 +37,7 @@ AUTO_MIN_BYTES = 1 << 20  # ``--block-workers`` by default only for files this l
 BATCHES_PER_HELPER = 2  # handed out ahead, so a helper has the next batch when it finishes one
 MAX_AHEAD = 64  # batches the main process computes ahead of the one merging waits for
 HELPER_TIMEOUT = 120.0  # seconds to wait for a helper's batch (one takes well under a second) before doing it here
+CLOSE_TIMEOUT = 10.0  # seconds a helper gets to finish its batch and exit at close() before it is killed
 
 _HELPER: dict[str, Any] = {}
 
@@ -67,13 +71,19 @@ def _quiet(threads: int) -> None:
     import torch
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    if sys.platform.startswith("linux"):  # die with the main process, even if it is killed
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent died before that
+            os._exit(1)
     torch.set_num_threads(threads)
     logging.getLogger("icm3d").addHandler(logging.NullHandler())
 
 
 def _init(folder: str, precision: str, threads: int) -> None:
     """A spawned helper: a fresh interpreter opening the model folder."""
-    os.environ["OMP_NUM_THREADS"] = str(threads)  # the k-d tree's OpenMP threads, read at its import
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # OpenMP's default, before torch loads its runtime
     from icm3d_cli.allocator import keep_freed_memory
     from icm3d_cli.pipeline.models import open_model
 
@@ -88,8 +98,9 @@ def _init_forked(model: Model, threads: int) -> None:
     _HELPER["model"] = model
 
 
-def _ready() -> str:
-    return _HELPER["model"].sha256
+def _ready() -> tuple[str, str]:
+    model = _HELPER["model"]
+    return model.sha256, model.precision
 
 
 def _run(arrays: WindowArrays, settings: DecodeSettings) -> tuple[list[WindowResult], dict[str, float]]:
@@ -105,11 +116,12 @@ class BlockWorkers:
     (or use ``with``), and keep them for all the scans of a run.
 
     ``start="spawn"`` (the default) starts fresh interpreters that import torch and open the
-    model's folder themselves (2-3 s before they take work; they refuse work if the folder's
-    weights are not ``model``'s). ``start="fork"`` (Linux) copies this process and its loaded
-    model at once, but is only safe before this process has run OpenMP code (neighbour searches,
-    Open3D, torch on several threads), whose thread pools a forked child cannot use: the CLI
-    forks its helpers right after loading the model, before reading any scan."""
+    model's folder themselves (2-3 s before they take work; they are not used if the folder's
+    recorded weights hash or the precision differ from ``model``'s). ``start="fork"`` (Linux) copies this process and its loaded
+    model at once. Forking is safe only while this process's OpenMP has run on one thread: the
+    k-d tree searches run on torch's OpenMP runtime (torch loads it first, for the whole
+    process), and a child forked after searches on two or more threads hangs on its first
+    search. The CLI forks only with one torch thread, right after loading the model."""
 
     def __init__(self, model: Model, count: int, threads: int = 1, start: str = "spawn") -> None:
         import multiprocessing as mp
@@ -137,10 +149,18 @@ class BlockWorkers:
         self.close()
 
     def close(self) -> None:
-        if self.broken:  # a helper that stopped answering would never take the exit sentinel
-            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+        """Stop the helpers: each finishes its batch and exits, or is killed after CLOSE_TIMEOUT
+        (at once once they failed: one that stopped answering would never take the exit
+        sentinel)."""
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + (0.0 if self.broken else CLOSE_TIMEOUT)  # a broken one: no waiting
+        for process in processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
                 process.kill()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+                process.join()
+        self._pool.shutdown(wait=True)
 
     def capacity(self, model: Model) -> int:
         """Batches the helpers can hold now: 0 while none has started, or when they failed or
@@ -152,12 +172,12 @@ class BlockWorkers:
             if not started.done():
                 continue
             try:
-                sha = started.result()
+                held = started.result()
             except Exception as e:  # noqa: BLE001 - a helper that cannot start leaves the work to us
                 self.broken = f"block worker failed to start: {type(e).__name__}: {e}"
                 return 0
-            if sha != model.sha256:
-                self.broken = "block workers hold another model"
+            if tuple(held) != (model.sha256, model.precision):
+                self.broken = "block workers hold another model (or precision)"
                 return 0
             ready += 1
         return BATCHES_PER_HELPER * ready
@@ -177,9 +197,11 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
                     timings: dict[str, float], workers: BlockWorkers | None = None
                     ) -> Iterator[tuple[WindowArrays, list[WindowResult]]]:
     """Every batch of ``tiling`` with its decoded windows, in tiling order, shared with
-    ``workers`` when given (a batch whose helper fails, or takes more than HELPER_TIMEOUT, is
-    done here instead, and the helpers are not used again: ``workers.broken`` says why). Adds the seconds per stage to ``timings`` (summed over the processes:
-    CPU time, not wall time) and the number of samples the helpers did, ``helper_samples``."""
+    ``workers`` when given. A batch whose helper raises is done here instead; when the pool
+    broke (a helper died) or a helper took more than HELPER_TIMEOUT, the helpers are not used
+    again (``workers.broken`` says why) and the batches they still hold are done here at once.
+    Adds the seconds per stage to ``timings`` (summed over the processes, so more than the
+    wall time when helpers work) and the number of samples the helpers did, ``helper_samples``."""
     from icm3d_cli.pipeline.windows import num_batches, run_batch, window_arrays
 
     n = num_batches(tiling, batch_size, pad)
@@ -189,34 +211,49 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
     handed: dict[int, tuple[WindowArrays, Future]] = {}
     assigned = 0  # batches below this one are done, handed out or already yielded
 
-    def add(extra: dict[str, float]) -> None:
+    def from_helper(arrays: WindowArrays, future: Future) -> list[WindowResult] | None:
+        if workers.broken:
+            future.cancel()
+            return None
+        try:
+            results, extra = future.result(timeout=HELPER_TIMEOUT)
+        except (BrokenProcessPool, FutureTimeout) as e:
+            workers.broken = f"block worker failed: {type(e).__name__}: {e}"
+            return None
+        except Exception:  # noqa: BLE001 - the batch itself failed there: do it here (and fail here)
+            return None
         for key, value in extra.items():
             timings[key] = timings.get(key, 0.0) + value
+        timings["helper_samples"] += arrays.stop - arrays.start
+        return results
 
-    for k in range(n):
-        while k not in done:
-            if workers is not None:
-                room = workers.capacity(model) - len(handed)
-                while room > 0 and assigned < n:
-                    arrays = window_arrays(tiling, assigned, batch_size, pad)
-                    handed[assigned] = (arrays, workers.submit(arrays, settings))
+    try:
+        for k in range(n):
+            while k not in done:
+                mine = None
+                if k == assigned:  # nobody holds batch k yet: it is this process's
+                    mine = window_arrays(tiling, k, batch_size, pad)
                     assigned += 1
-                    room -= 1
-            if k in handed:
-                arrays, future = handed[k]
-                if future.done() or assigned == n or len(done) >= MAX_AHEAD:
-                    del handed[k]
-                    try:
-                        results, extra = future.result(timeout=HELPER_TIMEOUT)
-                    except Exception as e:  # noqa: BLE001 - a helper died: do its batch here
-                        workers.broken = f"block worker failed: {type(e).__name__}: {e}"
-                        results = run_batch(model, arrays, settings, timings)
-                    else:
-                        add(extra)
-                        timings["helper_samples"] = timings.get("helper_samples", 0.0) + arrays.stop - arrays.start
-                    done[k] = (arrays, results)
+                if workers is not None:  # the helpers take the next ones meanwhile
+                    room = workers.capacity(model) - len(handed)
+                    while room > 0 and assigned < n:
+                        arrays = window_arrays(tiling, assigned, batch_size, pad)
+                        handed[assigned] = (arrays, workers.submit(arrays, settings))
+                        assigned += 1
+                        room -= 1
+                if mine is not None:
+                    done[k] = (mine, run_batch(model, mine, settings, timings))
                     continue
-            arrays = window_arrays(tiling, assigned, batch_size, pad)  # k itself, or work ahead
-            done[assigned] = (arrays, run_batch(model, arrays, settings, timings))
-            assigned += 1
-        yield done.pop(k)
+                arrays, future = handed[k]  # below ``assigned``, not done: a helper holds it
+                if workers.broken or future.done() or assigned == n or len(done) >= MAX_AHEAD:
+                    del handed[k]
+                    results = from_helper(arrays, future)
+                    done[k] = (arrays, results if results is not None else run_batch(model, arrays, settings, timings))
+                    continue
+                arrays = window_arrays(tiling, assigned, batch_size, pad)  # work ahead while it does
+                done[assigned] = (arrays, run_batch(model, arrays, settings, timings))
+                assigned += 1
+            yield done.pop(k)
+    finally:  # stopped early (the consumer failed): the helpers' pending batches are not needed
+        for _, future in handed.values():
+            future.cancel()

@@ -59,8 +59,9 @@ def scan_summary(
     timings: dict[str, float],
 ) -> dict[str, Any]:
     """Everything ``X.icm3d.json`` holds. Deterministic for the same input, model and settings,
-    except the ``timings`` block (seconds per stage). ``timings`` may carry the counts
-    ``blocks`` and ``kept`` (network samples, thinned points), which go to the top level."""
+    except the ``timings`` block (seconds per stage, and ``helper_samples``: the samples block
+    workers did, which depends on their timing). ``timings`` may carry the counts ``blocks``
+    and ``kept`` (network samples, thinned points), which go to the top level."""
     labelled = int((segmentation.instance > 0).sum())
     counts = {out: int(timings[key]) for key, out in COUNT_KEYS.items() if key in timings}
     seconds = {k: round(float(v), 4) for k, v in timings.items() if k not in COUNT_KEYS}
