@@ -32,7 +32,7 @@ def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
         values = vertex.data[prop.name]
         if values.dtype == object:  # list property: not per-point scalar data
             continue
-        columns[prop.name] = np.ascontiguousarray(values).astype(values.dtype.newbyteorder("="))
+        columns[prop.name] = np.ascontiguousarray(values).astype(values.dtype.newbyteorder("="), copy=False)
     return scan_from_columns(columns, path, fields)
 
 
