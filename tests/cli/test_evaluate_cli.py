@@ -129,6 +129,8 @@ def test_model_and_data_go_together(dataset):
     assert result.exit_code == 2 and "--model and --data" in result.stderr
     result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--model", "x", "--data", "synthetic:indoor:1"])
     assert result.exit_code == 2
+    result = runner.invoke(app, ["evaluate", "--model", "x", "--data", "synthetic:indoor:1", "--block-workers", "-1"])
+    assert result.exit_code == 2 and "--block-workers" in result.stderr
 
 
 @pytest.mark.slow

@@ -61,6 +61,7 @@ def evaluate(
     data: Annotated[str | None, typer.Option("--data", help="Dataset spec for --model: synthetic:indoor[:N], scannet:PATH, s3dis:PATH, folder:PATH.")] = None,
     split: Annotated[str, typer.Option("--split", help="With --data: all scans, or the train/val side of the default room split.")] = "all",
     synthetic_seed: Annotated[int, typer.Option("--synthetic-seed", help="With synthetic --data: which generated scans (training uses 0 and 1).")] = 9000,
+    block_workers: Annotated[int | None, typer.Option("--block-workers", help="With --model: helper processes sharing each scan's blocks, as in segment (default: 1 on a CPU with 2+ cores).", show_default=False)] = None,
 ) -> None:
     """Score predicted instances against ground truth, as the benchmarks compute it.
 
@@ -78,14 +79,23 @@ def evaluate(
                 from icm3d_cli.io.atomic import check_writable
 
                 check_writable(json_out, overwrite)
+            if block_workers is not None and block_workers < 0:
+                raise UsageError(f"--block-workers must be at least 0, got {block_workers}")
             from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch, settings
+            from icm3d_cli.pipeline import block_workers as helpers
             from icm3d_cli.pipeline.evaluate import evaluate_model
             from icm3d_cli.pipeline.models import open_model
 
             configure_torch(default=INFERENCE_THREADS)
             loaded = open_model(model, device=settings.device)
-            result = evaluate_model(loaded, data, split, synthetic_seed,
-                                    progress=lambda k, n, name: info(f"[{k}/{n}] {name}"))
+            count = int(helpers.usable_cores() >= 2) if block_workers is None else block_workers
+            workers = helpers.start_for_command(loaded, count, settings.threads or INFERENCE_THREADS)
+            try:
+                result = evaluate_model(loaded, data, split, synthetic_seed,
+                                        progress=lambda k, n, name: info(f"[{k}/{n}] {name}"), workers=workers)
+            finally:
+                if workers is not None:
+                    workers.close()
             _output(result, json_out, overwrite)
             return
 

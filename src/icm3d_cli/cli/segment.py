@@ -77,7 +77,7 @@ def segment(
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
-    block_workers: Annotated[int | None, typer.Option("--block-workers", help="Helper processes sharing each file's blocks with the main one; same outputs, less time on a multi-core CPU (default: 1 with 2+ cores for files of 1 MB or more, else 0; not used with --workers > 1).", show_default=False)] = None,
+    block_workers: Annotated[int | None, typer.Option("--block-workers", help="Helper processes sharing each file's blocks with the main one; same outputs, less time on a multi-core CPU (default: 1 with 2+ cores for files of 1 MB or more, else 0; none while --workers > 1 runs several files at once).", show_default=False)] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
     precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,
@@ -122,10 +122,8 @@ def segment(
 
 
 def _run(inputs, jobs, folder, options, batch, block_workers, device, precision):
-    """Load the model, start the block workers (forked on Linux, right after the model is loaded
-    and before any scan is read: see ``BlockWorkers``), then segment."""
-    import sys
-
+    """Load the model, start the block workers (right after the model loads, before any scan is
+    read: see ``block_workers.start_for_command``), then segment."""
     from icm3d_cli import api
     from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch
     from icm3d_cli.pipeline import block_workers as helpers
@@ -134,11 +132,9 @@ def _run(inputs, jobs, folder, options, batch, block_workers, device, precision)
     count = helpers.auto_count(todo, batch.workers, device) if block_workers is None else block_workers
     configure_torch(default=INFERENCE_THREADS)
     loaded = api.load_model(folder, device, precision)
-    workers = None
-    if count and todo and batch.workers == 1 and loaded.device.type == "cpu":
-        threads = settings.threads or INFERENCE_THREADS
-        start = "fork" if sys.platform.startswith("linux") and threads == 1 else "spawn"
-        workers = helpers.BlockWorkers(loaded, count, threads, start)
+    one_at_a_time = batch.workers == 1 or len(todo) < 2
+    workers = helpers.start_for_command(loaded, count if todo and one_at_a_time else 0,
+                                        settings.threads or INFERENCE_THREADS)
     try:
         return api.segment_files(inputs, loaded, options, batch, RichReporter(), workers)
     finally:

@@ -64,6 +64,16 @@ def auto_count(paths: list[os.PathLike[str]], file_workers: int = 1, device: str
     return int(any(size >= AUTO_MIN_BYTES for size in sizes))
 
 
+def start_for_command(model: Model, count: int, threads: int) -> BlockWorkers | None:
+    """The CLI's block workers for ``model`` (None for 0, or a model not on the CPU): forked on
+    Linux with one torch thread (call it right after loading the model, before any scan is
+    processed; see :class:`BlockWorkers`), else spawned."""
+    if count < 1 or model.device.type != "cpu":
+        return None
+    start = "fork" if sys.platform.startswith("linux") and threads == 1 else "spawn"
+    return BlockWorkers(model, count, threads, start)
+
+
 def _quiet(threads: int) -> None:
     import logging
     import signal
