@@ -10,7 +10,8 @@ semantic -1, score 0. Options are those of :class:`~icm3d_cli.pipeline.segment.S
 (``score_threshold``, ``nms_iou``, ``min_points``, ``block_size``, ``stride``, ``voxel_size``,
 ``scale``...). A scan's blocks can be shared with helper processes:
 ``with api.BlockWorkers(model, 1) as helpers: api.segment(xyz, model=model, workers=helpers)``
-gives the same result on two cores in less time (``segment_files`` takes ``workers=`` too).
+gives the same result on two cores in less time (``segment_files`` takes ``workers=`` too; the
+helpers are spawned, so a script starting them needs the ``if __name__ == "__main__":`` guard).
 Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
 (``ModelError`` for a bad model folder, ``InputError`` for bad data, ``UsageError`` for bad options).
 """
