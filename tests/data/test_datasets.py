@@ -205,6 +205,20 @@ def test_synthetic_spec():
     assert len(open_dataset("synthetic:indoor")) == 64
 
 
+def test_synthetic_spec_settings_reach_the_generator():
+    from icm3d_cli.data.synthetic import generate_scan
+
+    assert open_dataset("synthetic:indoor:1").scenes[0].load().num_points == generate_scan("indoor", 0, 0).num_points
+    sparse = open_dataset("synthetic:indoor:4:num_points=20000")
+    crowded = open_dataset("synthetic:indoor:4:furniture_per_m2=2,num_points=20000")
+
+    def objects(ds) -> int:
+        return sum(len(np.unique(ref.load().instance)) for ref in ds.scenes)
+
+    assert all(ref.load().num_points == 20000 for ref in crowded.scenes[:1])
+    assert objects(crowded) > objects(sparse)
+
+
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
@@ -212,6 +226,12 @@ def test_synthetic_spec():
         ("mnist:/tmp", "unknown kind 'mnist'"),
         ("synthetic:outdoor", "unknown synthetic kind 'outdoor'"),
         ("synthetic:indoor:many", "positive integer"),
+        ("synthetic:indoor:4:colour=red", "unknown synthetic indoor setting 'colour=red'"),
+        ("synthetic:indoor:4:furniture_per_m2", "unknown synthetic indoor setting"),
+        ("synthetic:indoor:4:furniture_per_m2=lots", "must be a float"),
+        ("synthetic:indoor:4:furniture_per_m2=-1", "must be positive"),
+        ("synthetic:tabletop:4:furniture_per_m2=1", "unknown synthetic tabletop setting"),
+        ("synthetic:indoor:4:num_points=0", "must be positive"),
         ("scannet:/no/such/folder", "no such folder"),
         ("folder:", "KIND:ARGUMENT"),
     ],

@@ -2,8 +2,10 @@
 
 Specs (``KIND:ARGUMENT``):
 
-- ``synthetic:indoor`` / ``synthetic:tabletop`` (optionally ``:COUNT``, default 64): generated
-  scans (:mod:`icm3d_cli.data.synthetic`); each scan is its own room.
+- ``synthetic:indoor`` / ``synthetic:tabletop`` (optionally ``:COUNT``, default 64, then
+  ``:KEY=VALUE,...`` generator settings from SYNTHETIC_OPTIONS, e.g.
+  ``synthetic:indoor:64:furniture_per_m2=2``): generated scans (:mod:`icm3d_cli.data.synthetic`);
+  each scan is its own room.
 - ``scannet:PATH``: ScanNet v2, preprocessed ``*_vert.npy`` files or the original release layout
   (:mod:`icm3d_cli.data.scannet`); 20 classes; rooms ``sceneXXXX``.
 - ``s3dis:PATH``: S3DIS ``Area_N/<room>/Annotations`` (:mod:`icm3d_cli.data.s3dis`); 13 classes.
@@ -102,19 +104,46 @@ def split_by_room(dataset: Dataset, val_fraction: float = 0.2, seed: int = 0, va
     return dataset.subset([r for r in rooms if r not in val_set]), dataset.subset(val_set)
 
 
+# generator settings a synthetic spec may carry (``:KEY=VALUE,...``), per kind, with their type
+SYNTHETIC_OPTIONS: dict[str, dict[str, type]] = {
+    "indoor": {"furniture_per_m2": float, "num_points": int},
+    "tabletop": {"num_points": int},
+}
+
+
+def _synthetic_options(kind: str, text: str, spec: str) -> dict[str, float | int]:
+    allowed = SYNTHETIC_OPTIONS[kind]
+    options: dict[str, float | int] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in allowed:
+            raise UsageError(f"dataset spec {spec!r}: unknown synthetic {kind} setting {item!r} "
+                             f"(known: {', '.join(f'{k}=VALUE' for k in allowed)})")
+        try:
+            number = allowed[key](value)
+        except ValueError:
+            raise UsageError(f"dataset spec {spec!r}: {key} must be a {allowed[key].__name__}, got {value!r}") from None
+        if not number >= 0 or (key == "num_points" and number < 1):
+            raise UsageError(f"dataset spec {spec!r}: {key} must be positive, got {value!r}")
+        options[key] = number
+    return options
+
+
 def _synthetic(argument: str, spec: str, seed: int) -> Dataset:
     from icm3d_cli.data.synthetic import generate_scan
 
-    kind, _, count_text = argument.partition(":")
+    kind, _, rest = argument.partition(":")
     if kind not in ("indoor", "tabletop"):
         raise UsageError(f"dataset spec {spec!r}: unknown synthetic kind {kind!r} (expected indoor or tabletop)")
+    count_text, _, options_text = rest.partition(":")
     count = DEFAULT_SYNTHETIC_COUNT
     if count_text:
         if not count_text.isdigit() or int(count_text) < 1:
             raise UsageError(f"dataset spec {spec!r}: the scan count must be a positive integer, got {count_text!r}")
         count = int(count_text)
+    options = _synthetic_options(kind, options_text, spec)
     scenes = tuple(
-        SceneRef(f"synthetic-{kind}-{seed}-{i:05d}", f"synthetic-{kind}-{seed}-{i:05d}", partial(generate_scan, kind, seed, i))
+        SceneRef(f"synthetic-{kind}-{seed}-{i:05d}", f"synthetic-{kind}-{seed}-{i:05d}", partial(generate_scan, kind, seed, i, **options))
         for i in range(count)
     )
     names, stuff = (INDOOR_CLASSES, INDOOR_STUFF) if kind == "indoor" else (TABLETOP_CLASSES, TABLETOP_STUFF)
