@@ -13,7 +13,7 @@ import pytest
 
 from icm3d_cli.pipeline.block_workers import BlockWorkers, auto_count, ordered_batches, usable_cores
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
-from icm3d_cli.pipeline.windows import num_batches, run_batch, window_arrays
+from icm3d_cli.pipeline.windows import num_batches, process_batch, window_arrays
 from tests.pipeline.test_segment_models import box_room, model_folder  # noqa: F401 (fixture)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -51,7 +51,7 @@ class FakeWorkers:
             if arrays.start in self.fail:
                 raise ValueError("this batch fails in the helper")
             timings: dict[str, float] = {}
-            return run_batch(self.model, arrays, settings, timings), timings
+            return process_batch(self.model, arrays, settings, timings), timings
 
         if self.late:
             return _LateFuture(compute)

@@ -1,6 +1,6 @@
 """Helper processes that share one scan's blocks with the main process (``segment --block-workers``).
 
-A helper runs whole batches, neighbourhoods, network and decoder (:func:`.windows.run_batch`),
+A helper runs whole batches, neighbourhoods, network and decoder (:func:`.windows.process_batch`),
 on the block arrays the main process sends it, and sends back the decoded windows. The main
 process hands a batch to a helper while one has room (two batches each, so a helper never waits
 for the next), computes the following batches itself meanwhile, and uses every result in tiling
@@ -114,10 +114,10 @@ def _ready() -> tuple[str, str]:
 
 
 def _run(arrays: WindowArrays, settings: DecodeSettings) -> tuple[list[WindowResult], dict[str, float]]:
-    from icm3d_cli.pipeline.windows import run_batch
+    from icm3d_cli.pipeline.windows import process_batch
 
     timings: dict[str, float] = {}
-    return run_batch(_HELPER["model"], arrays, settings, timings), timings
+    return process_batch(_HELPER["model"], arrays, settings, timings), timings
 
 
 class BlockWorkers:
@@ -212,7 +212,7 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
     again (``workers.broken`` says why) and the batches they still hold are done here at once.
     Adds the seconds per stage to ``timings`` (summed over the processes, so more than the
     wall time when helpers work) and the number of samples the helpers did, ``helper_samples``."""
-    from icm3d_cli.pipeline.windows import num_batches, run_batch, window_arrays
+    from icm3d_cli.pipeline.windows import num_batches, process_batch, window_arrays
 
     n = num_batches(tiling, batch_size, pad)
     if workers is not None:
@@ -252,16 +252,16 @@ def ordered_batches(tiling: Tiling, model: Model, settings: DecodeSettings, batc
                         assigned += 1
                         room -= 1
                 if mine is not None:
-                    done[k] = (mine, run_batch(model, mine, settings, timings))
+                    done[k] = (mine, process_batch(model, mine, settings, timings))
                     continue
                 arrays, future = handed[k]  # below ``assigned``, not done: a helper holds it
                 if workers.broken or future.done() or assigned == n or len(done) >= MAX_AHEAD:
                     del handed[k]
                     results = from_helper(arrays, future)
-                    done[k] = (arrays, results if results is not None else run_batch(model, arrays, settings, timings))
+                    done[k] = (arrays, results if results is not None else process_batch(model, arrays, settings, timings))
                     continue
                 arrays = window_arrays(tiling, assigned, batch_size, pad)  # work ahead while it does
-                done[assigned] = (arrays, run_batch(model, arrays, settings, timings))
+                done[assigned] = (arrays, process_batch(model, arrays, settings, timings))
                 assigned += 1
             yield done.pop(k)
     finally:  # stopped early (the consumer failed): the helpers' pending batches are not needed

@@ -120,7 +120,7 @@ def predict_windows(model: Model, batch: InputBatch, settings: DecodeSettings,
     return results
 
 
-def run_batch(model: Model, arrays: WindowArrays, settings: DecodeSettings,
+def process_batch(model: Model, arrays: WindowArrays, settings: DecodeSettings,
               timings: dict[str, float]) -> list[WindowResult]:
     """All three steps of one batch (what a block worker does), timed into ``timings``."""
     t0 = time.perf_counter()
