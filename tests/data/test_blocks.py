@@ -189,3 +189,43 @@ def test_sampler_thins_columns_to_the_drawn_voxel():
     assert AugmentConfig.from_dict(aug.to_dict()) == aug
     with pytest.raises(ValueError, match="voxel"):
         AugmentConfig(voxel=(0.08, 0.03))
+
+
+def test_grid_coordinates_are_the_frame_the_cube_grid_divides():
+    """``x_grid``: each block's own bounds mapped to [-1, 1]; quantised to ``Ns`` steps it gives the
+    cube index of ``model.grid`` (checked against a naive float64 reference)."""
+    from icm3d_cli.data.blocks import grid_coordinates
+    from icm3d_cli.model.grid import cube_grid, cube_index
+
+    rng = np.random.default_rng(0)
+    local = (rng.uniform(-0.5, 0.5, (3, 500, 3)) * (1.0, 1.0, 2.5)).astype(np.float32)
+    g = grid_coordinates(local)
+    assert g.shape == local.shape and g.dtype == np.float32
+    ref = np.stack([2 * (b - b.min(0)) / (b.max(0) - b.min(0)) - 1 for b in local.astype(np.float64)])
+    np.testing.assert_allclose(g, ref, atol=1e-6)
+    assert (g.min(axis=1) == -1).all() and np.allclose(g.max(axis=1), 1)
+    ns = 20
+    for b in range(3):
+        lo, size = cube_grid(local[b], ns)
+        from_grid = np.clip(np.floor((g[b].astype(np.float64) + 1) / 2 * ns), 0, ns - 1)
+        agree = (from_grid == cube_index(local[b], lo, size, ns)).mean()
+        assert agree > 0.995  # only points on a cube boundary may round the other way
+    flat = grid_coordinates(np.zeros((1, 10, 3), np.float32))
+    assert (flat == -1).all()  # a block without extent along an axis: -1, not a division by zero
+
+
+def test_grid_features_in_training_and_inference_blocks():
+    scan = _room(20_000)
+    config = BlockConfig(num_points=1024, use_grid_xyz=True)
+    assert config.feature_names[-3:] == ("x_grid", "y_grid", "z_grid") and config.num_features == 12
+    from icm3d_cli.data.blocks import grid_coordinates
+
+    b = BlockSampler(scan, config, AugmentConfig()).sample(np.random.default_rng(1))
+    np.testing.assert_array_equal(b.features[:, 9:], grid_coordinates(b.xyz))
+    tiling = tile(_room(600), config)  # sparse: padded rows repeat, so the bounds are the same
+    xyz, feats = tiling.batch(0, 1)
+    distinct = int(tiling.num_valid[0])
+    assert distinct < 1024
+    _, trimmed = tiling.batch(0, 1, distinct)
+    np.testing.assert_array_equal(trimmed[0], feats[0, :distinct])
+    np.testing.assert_array_equal(feats[0, :, 9:], grid_coordinates(xyz[0]))

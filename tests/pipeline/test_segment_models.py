@@ -175,3 +175,12 @@ def test_a_model_with_features_icm3d_cannot_make_is_refused(tmp_path):
     config = small_config(in_channels=4, feature_names=("x", "y", "z", "intensity"))
     with pytest.raises(ModelError, match="input features"):
         block_config_for(config)
+
+
+def test_a_model_trained_with_grid_features_gets_them_back():
+    from icm3d_cli.data.blocks import BlockConfig
+    from icm3d_cli.pipeline.models import block_config_for
+
+    names = BlockConfig(use_grid_xyz=True).feature_names
+    blocks = block_config_for(small_config(in_channels=len(names), feature_names=names))
+    assert blocks.use_grid_xyz and blocks.feature_names == names

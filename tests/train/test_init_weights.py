@@ -85,3 +85,62 @@ def test_embed_baseline_trains_validates_and_segments(tmp_path):
     scan = generate_scan("indoor", seed=5, num_points=20000)
     seg, _ = segment_scan(scan, model)
     assert len(seg.instance) == 20000 and seg.instance.max() >= 1
+
+
+@pytest.mark.parametrize("backbone", ["pointnet2", "pointnet"])
+def test_appended_input_features_start_out_ignored(backbone):
+    """A network with three more input features, started from one without them, computes exactly
+    what its source computes (the new input columns start at zero), whatever the new features hold."""
+    from icm3d_cli.data.blocks import BlockConfig
+    from icm3d_cli.model.network import build_network
+    from icm3d_cli.model.neighbours import compute_neighbourhoods
+    from icm3d_cli.pipeline.init_weights import appended_features
+    from tests.model.conftest import make_block, small_pointnet, small_pointnet2
+
+    make = small_pointnet2 if backbone == "pointnet2" else small_pointnet
+    old_names, new_names = BlockConfig().feature_names, BlockConfig(use_grid_xyz=True).feature_names
+    assert appended_features(new_names, old_names) == 3 and appended_features(old_names, new_names) == 0
+    assert appended_features(("x", "y", "z", "r"), ("x", "y", "z", "i")) == 0
+    old_cfg = make(points=512, num_cubes=8)
+    new_cfg = old_cfg.replace(in_channels=12, feature_names=new_names)
+    torch.manual_seed(0)
+    source, target = build_network(old_cfg).eval(), build_network(new_cfg).eval()
+    state, report = copy_matching(target.state_dict(), source.state_dict(), list(old_cfg.class_names),
+                                  list(old_cfg.class_names), new_inputs=3)
+    assert not report.fresh
+    target.load_state_dict(state)
+    xyz, feats, _, _ = make_block(n=512, seed=1)
+    nb = compute_neighbourhoods(xyz, old_cfg)
+    extra = torch.randn(1, 512, 3)
+    with torch.no_grad():
+        a = source(torch.from_numpy(feats)[None], nb)
+        b = target(torch.cat([torch.from_numpy(feats)[None], extra], dim=2), nb)
+    for name in ("sem_logits", "score_logits", "proj_logits", "flat_logits"):
+        if getattr(a, name) is not None:
+            torch.testing.assert_close(getattr(b, name), getattr(a, name))
+    _, plain = copy_matching(target.state_dict(), source.state_dict(), list(old_cfg.class_names), list(old_cfg.class_names))
+    assert plain.fresh  # without new_inputs the grown layers start fresh
+
+
+def test_grid_feature_model_fine_tuned_from_a_plain_one_trains_and_segments(tmp_path):
+    """``blocks.use_grid_xyz`` through training (started from a nine-feature run) and segment."""
+    from pathlib import Path
+
+    from icm3d_cli.config import resolve_config
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.segment import segment_scan
+    from icm3d_cli.pipeline.train import train
+
+    plain = resolve_config(Path("configs/tiny-test.toml"), ["optim.steps=1", "validation.every=0"])
+    train(plain, tmp_path / "plain", log=lambda _: None)
+    logs: list[str] = []
+    grid = resolve_config(Path("configs/tiny-test.toml"), [
+        "optim.steps=2", "validation.every=0", "blocks.use_grid_xyz=true",
+        f'run.init_from="{tmp_path / "plain" / "checkpoints" / "last"}"'])
+    train(grid, tmp_path / "grid", log=logs.append)
+    assert any("fresh" not in line and "tensors copied" in line for line in logs), logs
+    model = open_model(tmp_path / "grid" / "checkpoints" / "last")
+    assert model.config.feature_names[-3:] == ("x_grid", "y_grid", "z_grid") and model.blocks.use_grid_xyz
+    seg, _ = segment_scan(generate_scan("indoor", seed=5, num_points=20000), model)
+    assert len(seg.instance) == 20000

@@ -10,7 +10,10 @@ Layouts (N = ``BlockConfig.num_points``, C = ``BlockConfig.num_features``):
 - ``xyz (N, 3) float32``: block-local coordinates, point minus ``centre``.
 - ``features (N, C) float32``, in this order: block-local x, y, z (the same as ``xyz``); r, g, b
   / 255 if ``use_rgb`` (0.5 where the scan has no colours); scan-local x, y, z divided by the
-  scan's extent (max - min per axis, at least 0.1 m) if ``use_normalized_xyz``.
+  scan's extent (max - min per axis, at least 0.1 m) if ``use_normalized_xyz``; the position
+  within the block's own bounding box (min to max of its xyz per axis, mapped to [-1, 1]) if
+  ``use_grid_xyz``: the frame the cube grid of ICM-3D divides (model.grid), so a point's cube
+  along each axis is a simple function of it, whatever the block's extent or rotation.
 - ``indices (N,) int64``: the scan point behind each row. A block that holds fewer than N points
   is padded by repeating its own points: rows ``0 .. num_valid - 1`` are distinct points, row
   ``j >= num_valid`` repeats row ``j % num_valid``. Predictions for padding rows are copies and
@@ -34,6 +37,7 @@ from icm3d_cli.scan import Scan
 
 MIN_EXTENT = 0.1
 NO_COLOUR = 0.5
+GRID_MIN_SPAN = 1e-3  # metres: a flat block's axis maps to -1 instead of dividing by zero
 
 
 def _from_dict(cls: type, data: Mapping[str, object]) -> object:
@@ -56,6 +60,7 @@ class BlockConfig:
     num_points: int = 4096
     use_rgb: bool = True
     use_normalized_xyz: bool = True
+    use_grid_xyz: bool = False
     z_centre: str = "block"
     voxel_size: float = 0.04
 
@@ -76,6 +81,8 @@ class BlockConfig:
             names += ("r", "g", "b")
         if self.use_normalized_xyz:
             names += ("x_norm", "y_norm", "z_norm")
+        if self.use_grid_xyz:
+            names += ("x_grid", "y_grid", "z_grid")
         return names
 
     @property
@@ -168,7 +175,18 @@ def block_features(prep: PreparedScan, indices: np.ndarray, local: np.ndarray, a
         parts.append(rgb.astype(np.float32))
     if config.use_normalized_xyz:
         parts.append((absolute / prep.extent).astype(np.float32))
+    if config.use_grid_xyz:
+        parts.append(grid_coordinates(local))
     return np.concatenate(parts, axis=-1)
+
+
+def grid_coordinates(local: np.ndarray) -> np.ndarray:
+    """``local (..., N, 3)`` mapped per block to ``[-1, 1]`` between its points' min and max per
+    axis (computed on the float32 coordinates the network and the cube grid see)."""
+    xyz = np.asarray(local, dtype=np.float32)
+    lo = xyz.min(axis=-2, keepdims=True)
+    span = np.maximum(xyz.max(axis=-2, keepdims=True) - lo, np.float32(GRID_MIN_SPAN))
+    return (2.0 * (xyz - lo) / span - 1.0).astype(np.float32)
 
 
 # --- inference tiling ----------------------------------------------------------------------

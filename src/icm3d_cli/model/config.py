@@ -23,7 +23,8 @@ PARADIGMS = ("project", "flatten", "embed")  # embed: the ASIS-style baseline (s
 NMS_KINDS = ("greedy", "matrix")
 
 # The feature columns, in order, as data.blocks.BlockConfig.feature_names names them: block-local
-# x, y, z; rgb / 255; scan-local coordinates divided by the scan's extent.
+# x, y, z; rgb / 255; scan-local coordinates divided by the scan's extent (and, when a model asks
+# for them, "x_grid", "y_grid", "z_grid": the position within the block's bounds, in [-1, 1]).
 DEFAULT_FEATURES = ("x", "y", "z", "r", "g", "b", "x_norm", "y_norm", "z_norm")
 S3DIS_CLASS_NAMES = (
     "ceiling", "floor", "wall", "beam", "column", "window", "door",

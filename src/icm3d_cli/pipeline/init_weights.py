@@ -6,6 +6,13 @@ rows of classes both models know are copied, the rest keep their fresh initialis
 trained on the synthetic indoor classes can start a ScanNet model: "chair" keeps its row, "box"
 is dropped, "otherfurniture" starts fresh. Everything else that differs (another backbone width,
 another ``Ns``) starts fresh and is counted in the report.
+
+New input features appended to the source's (``feature_names`` that extend the source model's,
+e.g. ``x_grid, y_grid, z_grid`` after the nine defaults): the layers that read the input features
+(the first set-abstraction level and the last feature-propagation level of PointNet++, the first
+PointNet layer) take them as their last input columns, so those weights are copied into their
+leading columns and the new columns start at zero: the fine-tuned network starts out computing
+exactly what the source did and learns to use the new inputs.
 """
 
 from __future__ import annotations
@@ -37,10 +44,12 @@ def _classifier_prefix(state: dict[str, torch.Tensor]) -> str | None:
 
 def copy_matching(target: dict[str, torch.Tensor], source: dict[str, torch.Tensor],
                   target_classes: list[str], source_classes: list[str],
-                  fresh_prefixes: tuple[str, ...] = ()) -> tuple[dict[str, torch.Tensor], InitReport]:
+                  fresh_prefixes: tuple[str, ...] = (), new_inputs: int = 0) -> tuple[dict[str, torch.Tensor], InitReport]:
     """The target state dict with every matching tensor of ``source`` copied in (pure); tensors
     whose names start with one of ``fresh_prefixes`` are left as they are (a prefix that names no
-    tensor is an error: it is a typo)."""
+    tensor is an error: it is a typo). ``new_inputs``: input features appended in the target (see
+    the module docstring): a 2-D weight with the same rows and exactly that many more columns gets
+    the source's weight in its first columns and zeros in the others."""
     for p in fresh_prefixes:
         if not any(name.startswith(p) for name in target):
             raise UsageError(f"run.init_fresh: {p!r} is the start of no tensor name (e.g. 'category.', 'score.', 'backbone.')")
@@ -60,14 +69,28 @@ def copy_matching(target: dict[str, torch.Tensor], source: dict[str, torch.Tenso
         elif other is not None and other.shape == value.shape and not (prefix and name.startswith(prefix)):
             out[name] = other.to(value.dtype).clone()
             copied += 1
+        elif new_inputs and other is not None and _grown_inputs(value, other, new_inputs):
+            out[name] = torch.cat([other.to(value.dtype), value.new_zeros(value.shape[0], new_inputs)], dim=1)
+            copied += 1
         else:
             fresh.append(name)
     matched = tuple(target_classes[i] for i, _ in rows) if classifier else ()
     return out, InitReport(copied, tuple(fresh), matched)
 
 
+def _grown_inputs(target: torch.Tensor, source: torch.Tensor, new_inputs: int) -> bool:
+    return target.dim() == source.dim() == 2 and target.shape[0] == source.shape[0] \
+        and target.shape[1] == source.shape[1] + new_inputs
+
+
+def appended_features(target: tuple[str, ...], source: tuple[str, ...]) -> int:
+    """How many input features ``target`` appends to ``source`` (0 if it does not extend it)."""
+    target, source = tuple(target), tuple(source)
+    return len(target) - len(source) if len(target) > len(source) and target[:len(source)] == source else 0
+
+
 def init_from_model(network: torch.nn.Module, class_names: list[str], model: str,
-                    fresh_prefixes: tuple[str, ...] = ()) -> InitReport:
+                    fresh_prefixes: tuple[str, ...] = (), feature_names: tuple[str, ...] = ()) -> InitReport:
     """Load the weights of the model folder (or shipped model name) ``model`` into ``network``;
     a missing or bad model folder raises ``ModelError`` (exit 4)."""
     from icm3d_cli.model.checkpoint import load_model
@@ -75,7 +98,8 @@ def init_from_model(network: torch.nn.Module, class_names: list[str], model: str
 
     source_net, source_config = load_model(resolve_model(model))
     state, report = copy_matching(network.state_dict(), source_net.state_dict(), list(class_names),
-                                  list(source_config.class_names), tuple(fresh_prefixes))
+                                  list(source_config.class_names), tuple(fresh_prefixes),
+                                  appended_features(feature_names, source_config.feature_names))
     if report.copied == 0:
         raise UsageError(f"run.init_from: {model} shares no tensor with this network (another architecture)")
     network.load_state_dict(state)

@@ -163,7 +163,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if config.run.init_from and not resume:  # before the run folder exists: a bad --init leaves none
         from icm3d_cli.pipeline.init_weights import init_from_model
 
-        log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh).describe(config.run.init_from))
+        log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh,
+                            config.model.feature_names).describe(config.run.init_from))
     if dist.main:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
