@@ -127,3 +127,11 @@ def test_two_rank_ddp_keeps_identical_weights(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     ddp = lines(run, "ddp")
     assert ddp == [{"kind": "ddp", "step": 3, "ranks": 2, "weights_identical": True}]
+
+
+@pytest.mark.parametrize("path", sorted(Path("configs").glob("*.toml")), ids=lambda p: p.name)
+def test_every_ready_config_is_valid(path):
+    """The configs in configs/ parse strictly (no stale key) and name a valid model and blocks."""
+    config = resolve_config(path, [])
+    assert config.blocks.num_features == len(config.blocks.feature_names)
+    assert config.optim.steps > 0
