@@ -1,19 +1,22 @@
-"""Can the instance heads fit one real training block? (capacity per block vs. generalisation)
+"""Can the instance heads fit one real training block, or a few? (capacity vs. generalisation)
 
     .venv/bin/python bench/fit_one_block.py -c configs/scannet-dev.toml --data scannet:../shared/data/scannet50k \
         --init models/indoor-synthetic --steps 300
 
-Takes the first training sample (as ``icm3d train`` draws them with that config) holding at least
-``--min-instances`` instances, then runs ``--steps`` Adam steps on that one block alone, printing
-the loss terms, the mean predicted score at its positive cubes against the best negative, and,
-every 100 steps, the best IoU of a decoded instance for each ground-truth instance. A block that
-is fitted in a few hundred steps while whole scans are not says the heads have the capacity and
-the limit is learning across blocks (data, budget), not the formulation.
+Takes the first training samples (as ``icm3d train`` draws them with that config) holding at least
+``--min-instances`` instances: ``--blocks K`` of them (default 1). Runs ``--steps`` Adam steps on
+those blocks alone (batches of ``--batch`` taken in turn), printing the loss terms, the mean
+predicted score at the positive cubes against the best negative (first batch), and, every 100
+steps, the share of the blocks' instances that decoding finds at IoU >= 0.5 (for one block: the
+best IoU of each). A block that is fitted in a few hundred steps while whole scans are not says
+the heads have the capacity and the limit is learning across blocks, not the formulation; the
+number of blocks that can still be fitted shows how fast that changes.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 from pathlib import Path
 
@@ -29,6 +32,21 @@ def best_ious(found: list, instance: np.ndarray, ids: np.ndarray) -> list[float]
     return out
 
 
+def precise_batch_norm(model, batches):
+    """``model`` (a training-mode copy) with every BatchNorm's running statistics replaced by the
+    plain average over ``batches`` (momentum None), then in eval mode."""
+    import torch
+
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    with torch.no_grad():
+        for features, nb, _ in batches:
+            model(features, nb)
+    return model.eval()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-c", "--config", type=Path, required=True)
@@ -37,6 +55,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--min-instances", type=int, default=4)
+    parser.add_argument("--blocks", type=int, default=1, help="how many blocks to fit together")
+    parser.add_argument("--batch", type=int, default=4, help="blocks per step (at most --blocks)")
     parser.add_argument("--set", dest="sets", action="append", default=[], help="config override, as train's --set")
     args = parser.parse_args()
 
@@ -46,7 +66,7 @@ def main() -> None:
     from icm3d_cli.data.datasets import open_dataset
     from icm3d_cli.model.decode import DecodeSettings, decode_block
     from icm3d_cli.model.losses import compute_losses
-    from icm3d_cli.model.network import build_network, infer
+    from icm3d_cli.model.network import build_network, infer, predict
     from icm3d_cli.pipeline.init_weights import init_from_model
     from icm3d_cli.pipeline.train_data import BlockDataset, collate
 
@@ -57,26 +77,54 @@ def main() -> None:
     net = build_network(config.model)
     if args.init:
         print(init_from_model(net, list(config.model.class_names), args.init, (), config.model.feature_names).describe(args.init))
-    blocks = BlockDataset(data, config, 1000)
-    sample = next((blocks[i] for i in range(1000) if blocks[i].targets.num_instances >= args.min_instances), None)
-    if sample is None:
-        raise SystemExit(f"no block with {args.min_instances} instances among the first 1000 samples")
-    features, nb, targets = collate([sample])
-    t = targets[0]
-    print(f"block: {t.num_instances} instances, {int(t.score.sum())} positive cubes, {len(sample.features)} rows")
+    pool = BlockDataset(data, config, 5000)
+    samples = []
+    for i in range(len(pool)):
+        if len(samples) == args.blocks:
+            break
+        sample = pool[i]
+        if sample.targets.num_instances >= args.min_instances:
+            samples.append(sample)
+    if len(samples) < args.blocks:
+        raise SystemExit(f"only {len(samples)} blocks with {args.min_instances} instances among the first {len(pool)} samples")
+    batch = min(args.batch, args.blocks)
+    batches = [collate(samples[i:i + batch]) for i in range(0, len(samples), batch)]
+    counts = [s.targets.num_instances for s in samples]
+    print(f"{len(samples)} blocks: {sum(counts)} instances, "
+          f"{sum(int(s.targets.score.sum()) for s in samples)} positive cubes, {len(samples[0].features)} rows each")
     settings = DecodeSettings.from_config(config.model)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
-    instance = t.instance.numpy()
+
+    def found_share(batch_norm: str) -> tuple[int, list[float]]:
+        """Decoded instances at IoU >= 0.5 with BatchNorm's running statistics (``eval``, as
+        inference runs) or with each batch's own (``batch``, as the training loss sees them)."""
+        model = net.eval() if batch_norm == "eval" else copy.deepcopy(net).train()  # a copy: keep the running stats
+        if batch_norm == "precise":
+            model = precise_batch_norm(model, batches)
+        ious = []
+        for features, nb, targets in batches:
+            with torch.no_grad():
+                pred = predict(model(features, nb)) if batch_norm == "batch" else infer(model, features, nb)
+            for b, t in enumerate(targets):
+                ious += best_ious(decode_block(pred.select(b), settings), t.instance.numpy(), t.instance_ids)
+        return sum(i >= 0.5 for i in ious), ious
 
     def report(step: int) -> None:
-        pred = infer(net.eval(), features, nb).select(0)
-        found = decode_block(pred, settings)
-        print(f"step {step}: {len(found)} decoded, best IoU per ground-truth instance {best_ious(found, instance, t.instance_ids)}", flush=True)
+        found, ious = found_share("eval")
+        detail = f", best IoU per instance {ious}" if len(samples) == 1 else ""
+        line = f"step {step}: {found} of {len(ious)} instances found at IoU 0.5 ({100 * found / len(ious):.1f} %){detail}"
+        if len(batches) > 1:
+            in_batch, _ = found_share("batch")
+            precise, _ = found_share("precise")
+            line += (f"; with each batch's own BatchNorm statistics {in_batch} ({100 * in_batch / len(ious):.1f} %)"
+                     f"; with exact averages over these blocks {precise} ({100 * precise / len(ious):.1f} %)")
+        print(line, flush=True)
 
     report(0)
     start = time.perf_counter()
     for step in range(1, args.steps + 1):
         net.train()
+        features, nb, targets = batches[(step - 1) % len(batches)]
         out = net(features, nb)
         terms = compute_losses(out, targets, config.loss)
         opt.zero_grad()
@@ -84,13 +132,12 @@ def main() -> None:
         opt.step()
         if step % 25 == 0:
             p = torch.sigmoid(out.score_logits[0].detach().float())
-            pos = t.score > 0
+            pos = targets[0].score > 0
             losses = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in terms.items())
             print(f"{step:4d} {losses}  score: positive mean {float(p[pos].mean()):.2f}, best negative "
                   f"{float(p[~pos].max()):.2f}  ({time.perf_counter() - start:.0f} s)", flush=True)
         if step % 100 == 0 or step == args.steps:
             report(step)
-
 
 if __name__ == "__main__":
     main()
