@@ -32,6 +32,26 @@ def best_ious(found: list, instance: np.ndarray, ids: np.ndarray) -> list[float]
     return out
 
 
+def use_block_statistics() -> None:
+    """Make every BatchNorm of ``model.layers`` normalise each block by its own mean and variance
+    (over its points, and neighbours where grouped), with the layer's affine weights, in training
+    and eval mode alike; no running statistics. Tensors are channels-last with the block first."""
+    import torch
+    from torch import nn
+
+    from icm3d_cli.model import layers
+
+    def per_block(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
+        if isinstance(bn, nn.Identity):
+            return x
+        dims = tuple(range(1, x.dim() - 1))
+        mean = x.mean(dim=dims, keepdim=True)
+        var = x.var(dim=dims, keepdim=True, unbiased=False)
+        return (x - mean) / torch.sqrt(var + bn.eps) * bn.weight + bn.bias
+
+    layers._bn_last = per_block
+
+
 def precise_batch_norm(model, batches):
     """``model`` (a training-mode copy) with every BatchNorm's running statistics replaced by the
     plain average over ``batches`` (momentum None), then in eval mode."""
@@ -58,7 +78,12 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=1, help="how many blocks to fit together")
     parser.add_argument("--batch", type=int, default=4, help="blocks per step (at most --blocks)")
     parser.add_argument("--set", dest="sets", action="append", default=[], help="config override, as train's --set")
+    parser.add_argument("--norm", choices=("batch", "block"), default="batch",
+                        help="block: an experiment, not a model option: every BatchNorm layer normalises with its "
+                             "own block's statistics, in training and inference alike (patched in here)")
     args = parser.parse_args()
+    if args.norm == "block":
+        use_block_statistics()
 
     import torch
 
