@@ -33,7 +33,7 @@ def best_ious(found: list, instance: np.ndarray, ids: np.ndarray) -> list[float]
 
 
 def use_block_statistics() -> None:
-    """Make every BatchNorm of ``model.layers`` normalise each block by its own mean and variance
+    """Make every BatchNorm layer (``model.layers._bn_last``) normalise each block by its own mean and variance
     (over its points, and neighbours where grouped), with the layer's affine weights, in training
     and eval mode alike; no running statistics. Tensors are channels-last with the block first."""
     import torch
@@ -122,7 +122,8 @@ def main() -> None:
 
     def found_share(batch_norm: str) -> tuple[int, list[float]]:
         """Decoded instances at IoU >= 0.5 with BatchNorm's running statistics (``eval``, as
-        inference runs) or with each batch's own (``batch``, as the training loss sees them)."""
+        inference runs), with each batch's own (``batch``, as the training loss sees them) or with
+        exact averages over the blocks (``precise``)."""
         model = net.eval() if batch_norm == "eval" else copy.deepcopy(net).train()  # a copy: keep the running stats
         if batch_norm == "precise":
             model = precise_batch_norm(model, batches)
