@@ -10,7 +10,9 @@ predicted score at the positive cubes against the best negative (first batch), a
 steps, the share of the blocks' instances that decoding finds at IoU >= 0.5 (for one block: the
 best IoU of each). A block that is fitted in a few hundred steps while whole scans are not says
 the heads have the capacity and the limit is learning across blocks, not the formulation; the
-number of blocks that can still be fitted shows how fast that changes.
+number of blocks that can still be fitted shows how fast that changes. With several batches and
+BatchNorm, decoding also runs with each batch's own statistics and with exact averages over the
+blocks (``--set model.norm=block`` makes the three the same, so only one is reported).
 """
 
 from __future__ import annotations
@@ -30,26 +32,6 @@ def best_ious(found: list, instance: np.ndarray, ids: np.ndarray) -> list[float]
         ious = [len(gt & set(f.points.tolist())) / len(gt | set(f.points.tolist())) for f in found]
         out.append(round(max(ious, default=0.0), 2))
     return out
-
-
-def use_block_statistics() -> None:
-    """Make every BatchNorm layer (``model.layers._bn_last``) normalise each block by its own mean and variance
-    (over its points, and neighbours where grouped), with the layer's affine weights, in training
-    and eval mode alike; no running statistics. Tensors are channels-last with the block first."""
-    import torch
-    from torch import nn
-
-    from icm3d_cli.model import layers
-
-    def per_block(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
-        if isinstance(bn, nn.Identity):
-            return x
-        dims = tuple(range(1, x.dim() - 1))
-        mean = x.mean(dim=dims, keepdim=True)
-        var = x.var(dim=dims, keepdim=True, unbiased=False)
-        return (x - mean) / torch.sqrt(var + bn.eps) * bn.weight + bn.bias
-
-    layers._bn_last = per_block
 
 
 def precise_batch_norm(model, batches):
@@ -78,12 +60,7 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=1, help="how many blocks to fit together")
     parser.add_argument("--batch", type=int, default=4, help="blocks per step (at most --blocks)")
     parser.add_argument("--set", dest="sets", action="append", default=[], help="config override, as train's --set")
-    parser.add_argument("--norm", choices=("batch", "block"), default="batch",
-                        help="block: an experiment, not a model option: every BatchNorm layer normalises with its "
-                             "own block's statistics, in training and inference alike (patched in here)")
     args = parser.parse_args()
-    if args.norm == "block":
-        use_block_statistics()
 
     import torch
 
@@ -139,7 +116,7 @@ def main() -> None:
         found, ious = found_share("eval")
         detail = f", best IoU per instance {ious}" if len(samples) == 1 else ""
         line = f"step {step}: {found} of {len(ious)} instances found at IoU 0.5 ({100 * found / len(ious):.1f} %){detail}"
-        if len(batches) > 1:
+        if len(batches) > 1 and config.model.norm == "batch":  # per-block norm: the three are the same
             in_batch, _ = found_share("batch")
             precise, _ = found_share("precise")
             line += (f"; with each batch's own BatchNorm statistics {in_batch} ({100 * in_batch / len(ious):.1f} %)"

@@ -3,6 +3,7 @@ embed baseline through the training and segment pipelines."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -144,3 +145,32 @@ def test_grid_feature_model_fine_tuned_from_a_plain_one_trains_and_segments(tmp_
     assert model.config.feature_names[-3:] == ("x_grid", "y_grid", "z_grid") and model.blocks.use_grid_xyz
     seg, _ = segment_scan(generate_scan("indoor", seed=5, num_points=20000), model)
     assert len(seg.instance) == 20000
+
+
+def test_block_norm_model_fine_tuned_from_a_batch_norm_one_trains_and_segments(tmp_path):
+    """``model.norm = "block"`` through training (its affine weights copied from a BatchNorm run,
+    the running statistics left behind), the model folder, and segment (on padded rows)."""
+    from pathlib import Path
+
+    from icm3d_cli.config import resolve_config
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.model.layers import BlockNorm
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+    from icm3d_cli.pipeline.train import train
+
+    plain = resolve_config(Path("configs/tiny-test.toml"), ["optim.steps=1", "validation.every=0"])
+    train(plain, tmp_path / "plain", log=lambda _: None)
+    logs: list[str] = []
+    block = resolve_config(Path("configs/tiny-test.toml"), [
+        "optim.steps=2", "validation.every=0", 'model.norm="block"',
+        f'run.init_from="{tmp_path / "plain" / "checkpoints" / "last"}"'])
+    train(block, tmp_path / "block", log=logs.append)
+    assert any("tensors copied" in line for line in logs), logs
+    model = open_model(tmp_path / "block" / "checkpoints" / "last")
+    assert model.config.norm == "block" and any(isinstance(m, BlockNorm) for m in model.network.modules())
+    scan = generate_scan("indoor", seed=5, num_points=20000)
+    seg, _ = segment_scan(scan, model)
+    padded, _ = segment_scan(scan, model, SegmentOptions(pad_blocks=True))
+    assert len(seg.instance) == 20000
+    np.testing.assert_array_equal(seg.instance, padded.instance)

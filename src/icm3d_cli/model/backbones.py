@@ -52,10 +52,10 @@ def interpolate(values: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor) -
 class SetAbstraction(nn.Module):
     """Ball-query grouping + shared MLP + max-pool (one PointNet++ SSG level)."""
 
-    def __init__(self, in_channels: int, widths: tuple[int, ...]) -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], norm: str = "batch") -> None:
         super().__init__()
         self.in_channels = in_channels
-        self.layers = mlp(3 + in_channels, widths)
+        self.layers = mlp(3 + in_channels, widths, norm=norm)
 
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor, centres: torch.Tensor, group_idx: torch.Tensor) -> torch.Tensor:
         first = self.layers[0]
@@ -71,10 +71,10 @@ class SetAbstraction(nn.Module):
 class FeaturePropagation(nn.Module):
     """3-NN interpolation of coarse features + skip connection + shared MLP."""
 
-    def __init__(self, coarse_channels: int, skip_channels: int, widths: tuple[int, ...]) -> None:
+    def __init__(self, coarse_channels: int, skip_channels: int, widths: tuple[int, ...], norm: str = "batch") -> None:
         super().__init__()
         self.coarse_channels = coarse_channels
-        self.layers = mlp(coarse_channels + skip_channels, widths)
+        self.layers = mlp(coarse_channels + skip_channels, widths, norm=norm)
 
     def forward(self, coarse: torch.Tensor, skip: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         first = self.layers[0]
@@ -97,13 +97,13 @@ class PointNet2Backbone(nn.Module):
         self.sa = nn.ModuleList()
         channels = [config.in_channels]
         for widths in spec.sa_mlps:
-            self.sa.append(SetAbstraction(channels[-1], widths))
+            self.sa.append(SetAbstraction(channels[-1], widths, config.norm))
             channels.append(widths[-1])
         self.fp = nn.ModuleList()
         coarse = channels[-1]
         levels = len(spec.sa_mlps)
         for i, widths in enumerate(spec.fp_mlps):
-            self.fp.append(FeaturePropagation(coarse, channels[levels - 1 - i], widths))
+            self.fp.append(FeaturePropagation(coarse, channels[levels - 1 - i], widths, config.norm))
             coarse = widths[-1]
         self.out_channels = spec.out_channels
 
@@ -126,10 +126,10 @@ class PointNetBackbone(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         spec = config.pointnet
-        self.local = mlp(config.in_channels, spec.local)
-        self.global_ = mlp(spec.local[-1], spec.global_)
+        self.local = mlp(config.in_channels, spec.local, norm=config.norm)
+        self.global_ = mlp(spec.local[-1], spec.global_, norm=config.norm)
         self.local_channels = spec.local[-1]
-        self.seg = mlp(spec.local[-1] + spec.global_[-1], spec.seg)
+        self.seg = mlp(spec.local[-1] + spec.global_[-1], spec.seg, norm=config.norm)
         self.out_channels = spec.out_channels
 
     def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> torch.Tensor:

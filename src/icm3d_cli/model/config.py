@@ -21,6 +21,7 @@ from typing import Any
 BACKBONE_NAMES = ("pointnet2", "pointnet")
 PARADIGMS = ("project", "flatten", "embed")  # embed: the ASIS-style baseline (see model.cluster)
 NMS_KINDS = ("greedy", "matrix")
+NORMS = ("batch", "block")  # model.layers: BatchNorm, or each block by its own statistics
 
 # The feature columns, in order, as data.blocks.BlockConfig.feature_names names them: block-local
 # x, y, z; rgb / 255; scan-local coordinates divided by the scan's extent (and, when a model asks
@@ -115,6 +116,9 @@ class ModelConfig:
     voxel_size: float = 0.04  # inference: scans thinned to one point per cube of this edge (0: none)
     pointnet2: PointNet2Spec = field(default_factory=PointNet2Spec)
     pointnet: PointNetSpec = field(default_factory=PointNetSpec)
+    # normalisation after each hidden layer (model.layers): "batch" (BatchNorm, folded away at
+    # inference) or "block" (each block by its own statistics, in training and inference alike)
+    norm: str = "batch"
     # heads: hidden widths (the paper: three 32-channel layers for project, two for flatten)
     project_widths: tuple[int, ...] = (32, 32, 32)
     flatten_widths: tuple[int, ...] = (32, 32)
@@ -152,6 +156,8 @@ class ModelConfig:
             raise ConfigError(f"candidates: must be score or votes, got {self.candidates!r}")
         if self.nms not in NMS_KINDS:
             raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
+        if self.norm not in NORMS:
+            raise ConfigError(f"norm: must be one of {', '.join(NORMS)}, got {self.norm!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",
                      "min_points", "max_candidates", "embed_dim"):
             if getattr(self, name) < 1:

@@ -29,12 +29,12 @@ SCORE_PRIOR = 0.01
 
 
 class ProjectHead(nn.Module):
-    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int) -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch") -> None:
         super().__init__()
         self.num_cubes = num_cubes
-        self.layers = nn.ModuleList([LinearBN(in_channels, 3 * widths[0])])  # each branch sees all features
+        self.layers = nn.ModuleList([LinearBN(in_channels, 3 * widths[0], norm=norm)])  # each branch sees all features
         for w_in, w_out in zip(widths, widths[1:]):
-            self.layers.append(GroupedLinearBN(3, w_in, w_out))
+            self.layers.append(GroupedLinearBN(3, w_in, w_out, norm=norm))
         self.layers.append(GroupedLinearBN(3, widths[-1], num_cubes, bn=False, relu=False))
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
@@ -43,9 +43,9 @@ class ProjectHead(nn.Module):
 
 
 class FlattenHead(nn.Module):
-    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int) -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch") -> None:
         super().__init__()
-        self.layers = mlp(in_channels, widths)
+        self.layers = mlp(in_channels, widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], num_cubes ** 3, bn=False, relu=False))
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
@@ -53,11 +53,12 @@ class FlattenHead(nn.Module):
 
 
 class CubeScoreHead(nn.Module):
-    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, cube_coords: bool) -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, cube_coords: bool,
+                 norm: str = "batch") -> None:
         super().__init__()
         self.in_channels = in_channels
         self.use_coords = cube_coords
-        self.layers = mlp(in_channels + (3 if cube_coords else 0), widths)
+        self.layers = mlp(in_channels + (3 if cube_coords else 0), widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], 1, bn=False, relu=False))
         with torch.no_grad():  # prior: about 1 % of cubes hold an instance (RetinaNet-style bias init)
             self.layers[-1].linear.bias.fill_(-math.log((1 - SCORE_PRIOR) / SCORE_PRIOR))
@@ -85,9 +86,9 @@ class CubeScoreHead(nn.Module):
 
 
 class SemanticHead(nn.Module):
-    def __init__(self, in_channels: int, widths: tuple[int, ...], num_classes: int) -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_classes: int, norm: str = "batch") -> None:
         super().__init__()
-        self.layers = mlp(in_channels, widths)
+        self.layers = mlp(in_channels, widths, norm=norm)
         self.layers.append(LinearBN(widths[-1] if widths else in_channels, num_classes, bn=False, relu=False))
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
@@ -101,7 +102,7 @@ class EmbedHead(SemanticHead):
 def build_category_head(config: ModelConfig) -> nn.Module:
     """The instance head of the paradigm: project, flatten, or the embedding of the baseline."""
     if config.paradigm == "embed":
-        return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim)
+        return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
     if config.paradigm == "project":
-        return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes)
-    return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes)
+        return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
+    return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)

@@ -1,4 +1,13 @@
-"""Channels-last building blocks: ``Linear -> BatchNorm -> ReLU`` on tensors of shape ``(..., C)``.
+"""Channels-last building blocks: ``Linear -> norm -> ReLU`` on tensors of shape ``(B, ..., C)``.
+
+Two normalisations (``ModelConfig.norm``):
+
+- ``"batch"``: BatchNorm over every row of the batch; inference uses its running statistics,
+  folded into the linear layer (:mod:`.fold`).
+- ``"block"``: :class:`BlockNorm`, each block (axis 0) normalised by its own per-channel mean and
+  variance over all its rows (points, and neighbours in grouped ``(B, S, K, C)`` tensors), with a
+  learnt affine map, in training and inference alike. What a block's prediction depends on is then
+  that block alone, never the batch it was trained with nor statistics averaged over other scans.
 
 The fused network code often computes a layer's pre-activation itself (splitting the weight by
 input blocks, see :mod:`.backbones`) and then calls :meth:`LinearBN.post`; keeping the weight, the
@@ -13,20 +22,63 @@ import torch.nn.functional as F
 from torch import nn
 
 
+class BlockNorm(nn.Module):
+    """Per-block, per-channel normalisation of a channels-last ``(B, ..., C)`` tensor.
+
+    ``y = (x - mean_b) / sqrt(var_b + eps) * weight + bias`` with ``mean_b``/``var_b`` (biased)
+    over axes ``1 .. -2`` of block ``b``: instance normalisation, channels last. Statistics are
+    taken in float32 for half-precision inputs. Parameter names match ``BatchNorm1d``'s
+    affine ones, so weights copy across the two (:mod:`icm3d_cli.pipeline.init_weights`).
+    """
+
+    def __init__(self, channels: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dims = tuple(range(1, x.dim() - 1))
+        stats = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
+        var, mean = torch.var_mean(x.to(stats), dim=dims, keepdim=True, correction=0)
+        scale = self.weight.to(stats) * torch.rsqrt(var + self.eps)
+        shift = self.bias.to(stats) - mean * scale
+        scale, shift = scale.to(x.dtype), shift.to(x.dtype)
+        if torch.is_grad_enabled():
+            return torch.addcmul(shift, x, scale)
+        return x.mul_(scale).add_(shift)  # no autograd: in place (x is always a fresh pre-activation)
+
+    def extra_repr(self) -> str:
+        return f"{self.weight.shape[0]}, eps={self.eps}"
+
+
+def make_norm(norm: str, channels: int) -> nn.Module:
+    """The normalisation layer named by ``ModelConfig.norm``."""
+    if norm == "batch":
+        return nn.BatchNorm1d(channels)
+    if norm == "block":
+        return BlockNorm(channels)
+    raise ValueError(f"norm must be batch or block, got {norm!r}")
+
+
 def _bn_last(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
     if isinstance(bn, nn.Identity):
         return x
+    if isinstance(bn, BlockNorm):
+        return bn(x)
     shape = x.shape
     return bn(x.reshape(-1, shape[-1])).reshape(shape)
 
 
 class LinearBN(nn.Module):
-    """``relu(bn(x @ W^T + b))`` over the last axis; ``bn``/``relu`` optional."""
+    """``relu(norm(x @ W^T + b))`` over the last axis; normalisation (``bn``, of kind ``norm``) and
+    ``relu`` optional."""
 
-    def __init__(self, in_channels: int, out_channels: int, bn: bool = True, relu: bool = True) -> None:
+    def __init__(self, in_channels: int, out_channels: int, bn: bool = True, relu: bool = True,
+                 norm: str = "batch") -> None:
         super().__init__()
         self.linear = nn.Linear(in_channels, out_channels)
-        self.bn: nn.Module = nn.BatchNorm1d(out_channels) if bn else nn.Identity()
+        self.bn: nn.Module = make_norm(norm, out_channels) if bn else nn.Identity()
         self.relu = relu
 
     @property
@@ -57,8 +109,9 @@ class GroupedLinearBN(LinearBN):
     works as for :class:`LinearBN`.
     """
 
-    def __init__(self, groups: int, in_channels: int, out_channels: int, bn: bool = True, relu: bool = True) -> None:
-        super().__init__(groups * in_channels, groups * out_channels, bn=bn, relu=relu)
+    def __init__(self, groups: int, in_channels: int, out_channels: int, bn: bool = True, relu: bool = True,
+                 norm: str = "batch") -> None:
+        super().__init__(groups * in_channels, groups * out_channels, bn=bn, relu=relu, norm=norm)
         mask = torch.block_diag(*[torch.ones(out_channels, in_channels) for _ in range(groups)])
         self.register_buffer("mask", mask, persistent=False)
         with torch.no_grad():
@@ -71,11 +124,11 @@ class GroupedLinearBN(LinearBN):
         return self.linear.weight * self.mask
 
 
-def mlp(in_channels: int, widths: tuple[int, ...], bn: bool = True) -> nn.ModuleList:
+def mlp(in_channels: int, widths: tuple[int, ...], bn: bool = True, norm: str = "batch") -> nn.ModuleList:
     """Stack of :class:`LinearBN` layers with the given output widths."""
     layers = nn.ModuleList()
     for width in widths:
-        layers.append(LinearBN(in_channels, width, bn=bn))
+        layers.append(LinearBN(in_channels, width, bn=bn, norm=norm))
         in_channels = width
     return layers
 

@@ -74,8 +74,8 @@ class ICM3DNetwork(nn.Module):
         self.category = build_category_head(config)
         # the embed baseline has no cubes, hence no cube score head
         self.score = None if config.paradigm == "embed" else CubeScoreHead(
-            channels, config.score_widths, config.num_cubes, config.score_cube_coords)
-        self.semantic = SemanticHead(channels, config.semantic_widths, config.num_classes)
+            channels, config.score_widths, config.num_cubes, config.score_cube_coords, config.norm)
+        self.semantic = SemanticHead(channels, config.semantic_widths, config.num_classes, config.norm)
 
     def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
         feats = self.backbone(features, nb)

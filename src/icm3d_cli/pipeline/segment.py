@@ -206,8 +206,9 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
     timings["blocks"] = float(total)
     if progress:
         progress(0, total)
-    # the embed baseline's mean-shift weighs every row, so it needs the padded rows themselves
-    pad = options.pad_blocks or model.config.paradigm == "embed"
+    # the embed baseline's mean-shift weighs every row, and per-block normalisation takes its
+    # statistics over every row, so both need the padded rows themselves
+    pad = options.pad_blocks or model.config.paradigm == "embed" or model.config.norm == "block"
     stages = {"neighbourhoods": 0.0, "network": 0.0, "decode": 0.0}
     for arrays, results in ordered_batches(tiling, model, settings, options.batch_size, pad, stages, workers):
         if progress:
