@@ -9,7 +9,8 @@ For one synthetic block (a 1 m x 1 m column: floor, a wall, a few boxes) it time
   also with Open3D's core search for comparison), and the naive pure-torch version (cdist/topk,
   Python-loop FPS);
 - backbone, each head, and the whole network: BatchNorm-folded fp32, folded bf16 (pure bf16
-  weights), unfolded eval fp32, and the naive textbook forward (explicit grouping, gathered means);
+  weights), unfolded eval fp32, per-block normalisation (``model.norm = "block"``, which does not
+  fold), and the naive textbook forward (explicit grouping, gathered means);
 - decode of oracle-like predictions (a few dozen candidates) and of a confused model (500 cap);
 - totals per block: neighbourhoods + network + project heads (fp32 and bf16), flatten, naive;
 - peak memory above the set-up, per pipeline (each run in a forked child, ``ru_maxrss``);
@@ -246,6 +247,8 @@ def main() -> None:
     med2, min2 = timeit(lambda: infer(nets["fp32"]["project"], f2, nb2), r)
     rows.append(("network project (fp32, folded, batch 2, per block)", med2 / 2, min2 / 2))
     unfolded = add("network project (fp32, eval, BN unfolded)", lambda: infer(base["project"], feats, nb))
+    block_norm_net = to_inference(build_network(config.replace(norm="block")))
+    block_norm = add("network project (fp32, model.norm=block)", lambda: infer(block_norm_net, feats, nb))
     with torch.inference_mode():
         naive_net = add("network project (naive textbook forward)", lambda: ref.forward_naive(base["project"], feats, nb), max(5, r // 3))
 
@@ -278,7 +281,8 @@ def main() -> None:
                          ("bf16 project", totals["bf16"]["project"]),
                          ("fp32 flatten", totals["fp32"]["flatten"]),
                          ("bf16 flatten", totals["bf16"]["flatten"]),
-                         ("fp32 project, BN unfolded", unfolded)]:
+                         ("fp32 project, BN unfolded", unfolded),
+                         ("fp32 project, model.norm=block", block_norm)]:
         print(f"{label.ljust(width)}{nb_fast[0] + net_t[0]:11.2f}{nb_fast[1] + net_t[1]:9.2f}")
     print(f"{'naive pure torch (cdist/topk + textbook net)'.ljust(width)}{nb_naive[0] + naive_net[0]:11.2f}{nb_naive[1] + naive_net[1]:9.2f}")
     print(f"{'decode, oracle-like (target <= 20 ms)'.ljust(width)}{dec[0]:11.2f}{dec[1]:9.2f}")

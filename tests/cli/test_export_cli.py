@@ -16,9 +16,28 @@ def run(*args):
     return runner.invoke(app, ["--threads", "1", *map(str, args)])
 
 
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return make_model_folder(tmp_path_factory.mktemp("m") / "net", candidates=False, seed=3)
+@pytest.fixture(scope="module", params=["batch", "block"])
+def model(tmp_path_factory, request):
+    """A BatchNorm model (folded on export) and a per-block-norm one (``BlockNorm`` in the graph).
+
+    The latter's affine weights are drawn at random, as training leaves them: with the fresh
+    all-ones / all-zeros ones, torch's TorchScript-based ONNX exporter merges the identical
+    initializers and leaves a dangling name that onnxruntime refuses (export then fails its
+    check and writes nothing)."""
+    import torch
+
+    from icm3d_cli.model.checkpoint import load_model, save_model
+
+    folder = make_model_folder(tmp_path_factory.mktemp("m") / "net", candidates=False, seed=3, norm=request.param)
+    if request.param == "block":
+        net, config = load_model(folder)
+        torch.manual_seed(4)
+        with torch.no_grad():
+            for name, p in net.named_parameters():
+                if ".bn." in name:
+                    p.uniform_(0.5, 1.5) if name.endswith("weight") else p.uniform_(-0.2, 0.2)
+        save_model(folder, net, config, {"note": "random test model"})
+    return folder
 
 
 def eager_and_inputs(model_path, seed=7):

@@ -40,16 +40,19 @@ class BlockNorm(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         dims = tuple(range(1, x.dim() - 1))
         stats = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
-        var, mean = torch.var_mean(x.to(stats), dim=dims, keepdim=True, correction=0)
-        scale = self.weight.to(stats) * torch.rsqrt(var + self.eps)
-        shift = self.bias.to(stats) - mean * scale
-        scale, shift = scale.to(x.dtype), shift.to(x.dtype)
-        if torch.is_grad_enabled():
-            return torch.addcmul(shift, x, scale)
-        return x.mul_(scale).add_(shift)  # no autograd: in place (x is always a fresh pre-activation)
+        var, mean = torch.var_mean(_cast(x, stats), dim=dims, keepdim=True, correction=0)
+        scale = _cast(self.weight, stats) * torch.rsqrt(var + self.eps)
+        shift = _cast(self.bias, stats) - mean * scale
+        return torch.addcmul(_cast(shift, x.dtype), x, _cast(scale, x.dtype))  # one pass, unlike mul_ + add_
 
     def extra_repr(self) -> str:
         return f"{self.weight.shape[0]}, eps={self.eps}"
+
+
+def _cast(t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``t`` in ``dtype``, with no op at all when it already is (a traced no-op cast can break
+    exported graphs: onnxruntime's optimiser then renames a subgraph's input)."""
+    return t if t.dtype == dtype else t.to(dtype)
 
 
 def make_norm(norm: str, channels: int) -> nn.Module:
