@@ -123,51 +123,56 @@ def test_appended_input_features_start_out_ignored(backbone):
     assert plain.fresh  # without new_inputs the grown layers start fresh
 
 
-def test_grid_feature_model_fine_tuned_from_a_plain_one_trains_and_segments(tmp_path):
-    """``blocks.use_grid_xyz`` through training (started from a nine-feature run) and segment."""
+@pytest.fixture(scope="module")
+def plain_run(tmp_path_factory):
+    """A one-step run of the tiny config: the BatchNorm, nine-feature model to fine-tune from."""
     from pathlib import Path
 
     from icm3d_cli.config import resolve_config
-    from icm3d_cli.data.synthetic import generate_scan
-    from icm3d_cli.pipeline.models import open_model
-    from icm3d_cli.pipeline.segment import segment_scan
     from icm3d_cli.pipeline.train import train
 
-    plain = resolve_config(Path("configs/tiny-test.toml"), ["optim.steps=1", "validation.every=0"])
-    train(plain, tmp_path / "plain", log=lambda _: None)
+    out = tmp_path_factory.mktemp("plain")
+    train(resolve_config(Path("configs/tiny-test.toml"), ["optim.steps=1", "validation.every=0"]), out, log=lambda _: None)
+    return out / "checkpoints" / "last"
+
+
+def fine_tune(plain_run, out, *overrides: str):
+    """Two steps of the tiny config from ``plain_run`` with ``overrides``: the opened model and the log."""
+    from pathlib import Path
+
+    from icm3d_cli.config import resolve_config
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.train import train
+
     logs: list[str] = []
-    grid = resolve_config(Path("configs/tiny-test.toml"), [
-        "optim.steps=2", "validation.every=0", "blocks.use_grid_xyz=true",
-        f'run.init_from="{tmp_path / "plain" / "checkpoints" / "last"}"'])
-    train(grid, tmp_path / "grid", log=logs.append)
+    config = resolve_config(Path("configs/tiny-test.toml"), [
+        "optim.steps=2", "validation.every=0", *overrides, f'run.init_from="{plain_run}"'])
+    train(config, out, log=logs.append)
+    return open_model(out / "checkpoints" / "last"), logs
+
+
+def test_grid_feature_model_fine_tuned_from_a_plain_one_trains_and_segments(plain_run, tmp_path):
+    """``blocks.use_grid_xyz`` through training (started from a nine-feature run) and segment."""
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.pipeline.segment import segment_scan
+
+    model, logs = fine_tune(plain_run, tmp_path / "grid", "blocks.use_grid_xyz=true")
     assert any("fresh" not in line and "tensors copied" in line for line in logs), logs
-    model = open_model(tmp_path / "grid" / "checkpoints" / "last")
     assert model.config.feature_names[-3:] == ("x_grid", "y_grid", "z_grid") and model.blocks.use_grid_xyz
     seg, _ = segment_scan(generate_scan("indoor", seed=5, num_points=20000), model)
     assert len(seg.instance) == 20000
 
 
-def test_block_norm_model_fine_tuned_from_a_batch_norm_one_trains_and_segments(tmp_path):
+def test_block_norm_model_fine_tuned_from_a_batch_norm_one_trains_and_segments(plain_run, tmp_path):
     """``model.norm = "block"`` through training (its affine weights copied from a BatchNorm run,
-    the running statistics left behind), the model folder, and segment (on padded rows)."""
-    from pathlib import Path
-
-    from icm3d_cli.config import resolve_config
+    the running statistics left behind), the model folder, and segment, which must agree with
+    its padded-rows reference (block statistics weigh every padded row)."""
     from icm3d_cli.data.synthetic import generate_scan
     from icm3d_cli.model.layers import BlockNorm
-    from icm3d_cli.pipeline.models import open_model
     from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
-    from icm3d_cli.pipeline.train import train
 
-    plain = resolve_config(Path("configs/tiny-test.toml"), ["optim.steps=1", "validation.every=0"])
-    train(plain, tmp_path / "plain", log=lambda _: None)
-    logs: list[str] = []
-    block = resolve_config(Path("configs/tiny-test.toml"), [
-        "optim.steps=2", "validation.every=0", 'model.norm="block"',
-        f'run.init_from="{tmp_path / "plain" / "checkpoints" / "last"}"'])
-    train(block, tmp_path / "block", log=logs.append)
+    model, logs = fine_tune(plain_run, tmp_path / "block", 'model.norm="block"')
     assert any("tensors copied" in line for line in logs), logs
-    model = open_model(tmp_path / "block" / "checkpoints" / "last")
     assert model.config.norm == "block" and any(isinstance(m, BlockNorm) for m in model.network.modules())
     scan = generate_scan("indoor", seed=5, num_points=20000)
     seg, _ = segment_scan(scan, model)
