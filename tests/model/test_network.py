@@ -204,3 +204,30 @@ def test_tiny_block_with_fewer_points_than_samples_runs():
     assert nb.level_xyz[0].shape == (1, 1024, 3) and nb.cube_idx.shape == (1, 125, 32)
     pred = infer(build_network(config).eval(), torch.from_numpy(feats)[None], nb)
     assert torch.isfinite(pred.proj).all() and pred.proj.shape == (1, 100, 3, 5)
+
+
+def test_mean_pool_gradient_matches_embedding_bag_and_is_exact():
+    """The cube pool's training path (``heads.MeanPool``) against torch's ``embedding_bag``:
+    same values, same gradients (rows no cube uses get zero), and a numerical gradient check."""
+    from icm3d_cli.model.heads import MeanPool
+
+    torch.manual_seed(0)
+    values = torch.randn(40, 6, requires_grad=True)
+    idx = torch.randint(0, 30, (25, 7))  # rows 30..39 unused
+    grad = torch.randn(25, 6)
+    out = MeanPool.apply(values, idx)
+    (mine,) = torch.autograd.grad(out, values, grad)
+    ref_values = values.detach().clone().requires_grad_()
+    ref = F.embedding_bag(idx, ref_values, mode="mean")
+    (want,) = torch.autograd.grad(ref, ref_values, grad)
+    torch.testing.assert_close(out, ref)
+    torch.testing.assert_close(mine, want)
+    assert (mine[30:] == 0).all()
+    double = values.detach().double().requires_grad_()
+    assert torch.autograd.gradcheck(lambda v: MeanPool.apply(v, idx), (double,))
+    net = build_network(small_pointnet2(num_cubes=3))
+    batched = torch.randn(2, 50, 4, requires_grad=True)
+    cube_idx = torch.randint(0, 50, (2, 27, 5))
+    with torch.no_grad():
+        plain = net.score.pool(batched, cube_idx)
+    torch.testing.assert_close(net.score.pool(batched, cube_idx), plain)  # the training path, batched

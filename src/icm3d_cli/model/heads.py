@@ -52,6 +52,31 @@ class FlattenHead(nn.Module):
         return run(self.layers, feats)
 
 
+class MeanPool(torch.autograd.Function):
+    """``out[m] = mean_k values[idx[m, k]]`` for ``values (R, C)``, ``idx (M, K)``: the forward of
+    ``embedding_bag(mode="mean")``, with a faster backward for training. torch's own (its dense
+    backward) took about twice as long here for the cube pool (8,000 cubes x 32 neighbours per
+    block); this one sorts the indices once and sums each row's gradient with ``embedding_bag``
+    over the transposed bags."""
+
+    @staticmethod
+    def forward(ctx, values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(idx)
+        ctx.rows = values.shape[0]
+        return F.embedding_bag(idx, values, mode="mean")
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (idx,) = ctx.saved_tensors
+        flat = idx.reshape(-1)
+        order = torch.argsort(flat)
+        bag_of = torch.div(order, idx.shape[1], rounding_mode="floor")  # the output row of each sorted entry
+        counts = torch.bincount(flat, minlength=ctx.rows)
+        starts = torch.cumsum(counts, 0) - counts
+        return F.embedding_bag(bag_of, grad.contiguous(), starts, mode="sum") / idx.shape[1], None
+
+
 class CubeScoreHead(nn.Module):
     def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, cube_coords: bool,
                  norm: str = "batch") -> None:
@@ -69,8 +94,10 @@ class CubeScoreHead(nn.Module):
         b, n, c = values.shape
         q = cube_idx.shape[1]
         offsets = (torch.arange(b, device=cube_idx.device) * n).view(b, 1, 1)
-        pooled = F.embedding_bag((cube_idx + offsets).reshape(b * q, cube_idx.shape[2]), values.reshape(b * n, c), mode="mean")
-        return pooled.view(b, q, c)
+        rows = (cube_idx + offsets).reshape(b * q, cube_idx.shape[2])
+        if torch.is_grad_enabled() and values.requires_grad:
+            return MeanPool.apply(values.reshape(b * n, c), rows).view(b, q, c)
+        return F.embedding_bag(rows, values.reshape(b * n, c), mode="mean").view(b, q, c)
 
     def forward(self, feats: torch.Tensor, cube_idx: torch.Tensor) -> torch.Tensor:
         first = self.layers[0]
