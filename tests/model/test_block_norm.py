@@ -50,6 +50,19 @@ def test_block_norm_matches_naive_reference_with_and_without_autograd(shape):
     np.testing.assert_allclose(in_place.numpy(), want, rtol=1e-5, atol=1e-5)
 
 
+def test_block_norm_traced_and_one_row_paths_match_the_reference():
+    """Traced for export, and for blocks of one row, the layer takes plain reductions instead of
+    BatchNorm's kernel: the same values."""
+    layer = _layer(5)
+    x = torch.randn(3, 9, 4, 5)
+    with torch.no_grad():
+        traced = torch.jit.trace(layer, (x,))
+    want = block_norm_naive(x.numpy(), layer.weight.detach().numpy(), layer.bias.detach().numpy())
+    np.testing.assert_allclose(traced(x).detach().numpy(), want, rtol=1e-5, atol=1e-5)
+    one = torch.randn(2, 1, 5)
+    np.testing.assert_allclose(layer(one).detach().numpy(), np.broadcast_to(layer.bias.detach().numpy(), (2, 1, 5)), atol=1e-4)
+
+
 def test_block_norm_gradients_are_exact():
     layer = _layer(3).double()
     x = torch.randn(2, 6, 3, dtype=torch.float64, requires_grad=True)

@@ -38,12 +38,23 @@ class BlockNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(channels))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        dims = tuple(range(1, x.dim() - 1))
         stats = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
-        var, mean = torch.var_mean(_cast(x, stats), dim=dims, keepdim=True, correction=0)
-        scale = _cast(self.weight, stats) * torch.rsqrt(var + self.eps)
-        shift = _cast(self.bias, stats) - mean * scale
-        return torch.addcmul(_cast(shift, x.dtype), x, _cast(scale, x.dtype))  # one pass, unlike mul_ + add_
+        c = x.shape[-1]
+        if torch.jit.is_tracing() or x[0].numel() <= c:
+            # exported graphs (ONNX has no training-mode BatchNorm to run) and one-row blocks
+            # (which BatchNorm's kernel refuses): plain reductions
+            dims = tuple(range(1, x.dim() - 1))
+            var, mean = torch.var_mean(_cast(x, stats), dim=dims, keepdim=True, correction=0)
+            scale = _cast(self.weight, stats) * torch.rsqrt(var + self.eps)
+            shift = _cast(self.bias, stats) - mean * scale
+            return torch.addcmul(_cast(shift, x.dtype), x, _cast(scale, x.dtype))
+        # each block's rows as a batch of their own: BatchNorm's kernel with no running statistics
+        # computes exactly these statistics, several times faster than var_mean over inner axes
+        weight, bias = _cast(self.weight, stats), _cast(self.bias, stats)
+        blocks = [F.batch_norm(_cast(x[b].reshape(-1, c), stats), None, None, weight, bias, True, 0.0, self.eps)
+                  for b in range(x.shape[0])]
+        out = blocks[0] if len(blocks) == 1 else torch.cat(blocks)
+        return _cast(out, x.dtype).view(x.shape)
 
     def extra_repr(self) -> str:
         return f"{self.weight.shape[0]}, eps={self.eps}"
