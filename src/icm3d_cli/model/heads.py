@@ -55,7 +55,7 @@ class FlattenHead(nn.Module):
 class MeanPool(torch.autograd.Function):
     """``out[m] = mean_k values[idx[m, k]]`` for ``values (R, C)``, ``idx (M, K)``: the forward of
     ``embedding_bag(mode="mean")``, with a faster backward for training. torch's own (its dense
-    backward) took about twice as long here for the cube pool (8,000 cubes x 32 neighbours per
+    backward) took two to three times as long here for the cube pool (8,000 cubes x 32 neighbours per
     block); this one sorts the indices once and sums each row's gradient with ``embedding_bag``
     over the transposed bags."""
 

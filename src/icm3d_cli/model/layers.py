@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .config import NORMS
+
 
 class BlockNorm(nn.Module):
     """Per-block, per-channel normalisation of a channels-last ``(B, ..., C)`` tensor.
@@ -72,7 +74,7 @@ def make_norm(norm: str, channels: int) -> nn.Module:
         return nn.BatchNorm1d(channels)
     if norm == "block":
         return BlockNorm(channels)
-    raise ValueError(f"norm must be batch or block, got {norm!r}")
+    raise ValueError(f"norm must be one of {', '.join(NORMS)}, got {norm!r}")
 
 
 def _bn_last(bn: nn.Module, x: torch.Tensor) -> torch.Tensor:
