@@ -20,7 +20,9 @@ decoded instance at IoU >= 0.5) and precision (decoded instances that match one)
 per-point semantic accuracy, the mean predicted score at positive cubes against the mean of
 the 20 highest negative cubes, and per axis the mean projection value (the maximum over the
 instance's positive columns) of an instance's own points and of the block's other points. A low ``oracle scores`` recall says the category (mask) branch
-limits the model; a low ``oracle masks`` recall says the cube score head does.
+limits the model; a low ``oracle masks`` recall says the cube score head does. The predicted and
+oracle-scores recalls are also split by the instance's size in the block (``--size-bins``, rows
+of the block). Every instance is a truth, whatever ``model.target_min_rows`` left out in training.
 """
 
 from __future__ import annotations
@@ -34,11 +36,11 @@ import numpy as np
 VARIANTS = ("predicted", "oracle scores", "oracle masks", "oracle both")
 
 
-def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) -> tuple[int, int]:
-    """``(matched truths, matched decoded)`` at IoU >= ``iou``; each decoded instance matches at
-    most one truth (its best), index arrays of one block."""
+def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) -> tuple[np.ndarray, int]:
+    """``(hit (T,) bool: truth t matched, matched decoded count)`` at IoU >= ``iou``; each decoded
+    instance matches at most one truth (its best), index arrays of one block."""
     if not truth or not decoded:
-        return 0, 0
+        return np.zeros(len(truth), bool), 0
     n = int(max(max(t.max() for t in truth), max(d.max() for d in decoded))) + 1
     t = np.zeros((len(truth), n), bool)
     d = np.zeros((len(decoded), n), bool)
@@ -51,7 +53,7 @@ def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) 
     ious = inter / np.maximum(union, 1)
     best = ious.argmax(axis=1)
     hit = ious[np.arange(len(truth)), best] >= iou
-    return int(hit.sum()), len(set(best[hit].tolist()))
+    return hit, len(set(best[hit].tolist()))
 
 
 def main() -> None:
@@ -62,9 +64,12 @@ def main() -> None:
     ap.add_argument("--rooms", default="")
     ap.add_argument("--blocks", type=int, default=25, help="blocks sampled per scan")
     ap.add_argument("--mask-thresholds", default="", help="e.g. 0.3,0.15: oracle-scores recall at these too")
+    ap.add_argument("--size-bins", default="50,200,500,1000",
+                    help="recall by instance size: bin edges in rows of the block")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     thresholds = [float(t) for t in args.mask_thresholds.split(",") if t]
+    edges = [0] + [int(e) for e in args.size_bins.split(",") if e]
 
     import torch
 
@@ -84,8 +89,11 @@ def main() -> None:
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     settings = DecodeSettings.from_config(model.config)
+    # every instance is a truth here, whatever the model's training targets dropped
+    target_config = dataclasses.replace(model.config, target_min_rows=0)
     names = list(VARIANTS) + [f"oracle scores, mask > {t:g}" for t in thresholds]
     counts = {v: np.zeros(4, np.int64) for v in names}
+    by_size = {v: np.zeros((len(edges), 2), np.int64) for v in ("predicted", "oracle scores")}  # truths, matched
     axis_inside, axis_outside = [], []  # truths, matched truths, decoded, matched decoded
     sem_hits = sem_total = 0
     pos_scores, top_neg_scores = [], []
@@ -97,7 +105,7 @@ def main() -> None:
             block = sampler.sample(rng)
             nb = compute_neighbourhoods(block.xyz, model.config)
             pred = infer(model.network, torch.from_numpy(block.features)[None], nb).select(0)
-            target = build_targets(block.xyz, block.instance, block.semantic, model.config)
+            target = build_targets(block.xyz, block.instance, block.semantic, target_config)
             truth = [np.flatnonzero(block.instance == i) for i in target.instance_ids]
             truth = [t for t in truth if len(t) >= settings.min_points]
             score = pred.cube_score.numpy()
@@ -127,8 +135,12 @@ def main() -> None:
                      for t in thresholds]
             for name, variant, decode_settings in runs:
                 decoded = [i.points for i in decode_block(variant, decode_settings, model.config.num_cubes)]
-                hit_truth, hit_decoded = match(truth, decoded)
-                counts[name] += (len(truth), hit_truth, len(decoded), hit_decoded)
+                hit, hit_decoded = match(truth, decoded)
+                counts[name] += (len(truth), int(hit.sum()), len(decoded), hit_decoded)
+                if name in by_size:
+                    size_bin = np.searchsorted(edges, [len(t) for t in truth], side="right") - 1
+                    np.add.at(by_size[name], (size_bin, 0), 1)
+                    np.add.at(by_size[name], (size_bin, 1), hit.astype(np.int64))
     rows = {}
     print(f"{args.model} on {args.data} {args.rooms}: {counts['predicted'][0]} ground-truth instances")
     print("| variant | recall @0.5 | precision @0.5 | decoded |")
@@ -136,7 +148,16 @@ def main() -> None:
     for name, (t, ht, d, hd) in counts.items():
         rows[name] = {"truths": int(t), "recall": ht / max(t, 1), "decoded": int(d), "precision": hd / max(d, 1)}
         print(f"| {name} | {100 * rows[name]['recall']:.1f} | {100 * rows[name]['precision']:.1f} | {d} |")
-    extra = {"semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
+    labels = [f"{lo}-{hi - 1}" for lo, hi in zip(edges, edges[1:])] + [f"{edges[-1]}+"]
+    print("| rows in block | truths | predicted recall @0.5 | oracle-scores recall @0.5 |")
+    print("|---|---|---|---|")
+    sizes = {}
+    for i, label in enumerate(labels):
+        t, hp = by_size["predicted"][i]
+        ho = by_size["oracle scores"][i][1]
+        sizes[label] = {"truths": int(t), "predicted_recall": hp / max(t, 1), "oracle_scores_recall": ho / max(t, 1)}
+        print(f"| {label} | {t} | {100 * hp / max(t, 1):.1f} | {100 * ho / max(t, 1):.1f} |")
+    extra = {"recall_by_rows": sizes, "semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
              "score_top20_negative_cubes": float(np.mean(top_neg_scores)),
              "projection_inside_xyz": np.mean(axis_inside, axis=0).tolist(),
              "projection_outside_xyz": np.mean(axis_outside, axis=0).tolist()}

@@ -92,6 +92,27 @@ def test_centre_sampling_always_holds_the_centroid_cube_and_grows_with_factor():
     assert big.score.sum() > small.score.sum() >= len(small.instance_ids)
 
 
+
+def test_instances_under_target_min_rows_are_not_targets():
+    xyz, _, instance, semantic = make_block(n=2048, num_instances=4, seed=3)
+    ids, counts = np.unique(instance[instance > 0], return_counts=True)
+    sliver = ids[0]
+    keep = np.flatnonzero(instance == sliver)[:40]  # cut instance 1 down to a 40-row sliver
+    gone = np.flatnonzero(instance == sliver)[40:]
+    xyz, instance, semantic = np.delete(xyz, gone, 0), np.delete(instance, gone), np.delete(semantic, gone)
+    filtered = build_targets(xyz, instance, semantic, ModelConfig(target_min_rows=41), with_flatten=True)
+    # the same as labelling the sliver's rows "no instance" by hand; the others unchanged
+    by_hand = build_targets(xyz, np.where(instance == sliver, 0, instance), semantic, ModelConfig(), with_flatten=True)
+    for name in ("proj", "axis_positive", "flat_cols", "flat_col_targets", "score", "semantic", "instance", "flat"):
+        assert torch.equal(getattr(filtered, name), getattr(by_hand, name)), name
+    np.testing.assert_array_equal(filtered.instance_ids, ids[1:])
+    assert (filtered.proj.numpy()[instance == sliver] == 0).all()
+    # at the threshold itself the sliver stays, and 0 keeps everything
+    assert sliver in build_targets(xyz, instance, semantic, ModelConfig(target_min_rows=40)).instance_ids
+    assert len(build_targets(xyz, instance, semantic, ModelConfig()).instance_ids) == len(ids)
+    with pytest.raises(Exception, match="target_min_rows"):
+        ModelConfig(target_min_rows=-1)
+
 @pytest.mark.parametrize("candidates", ["score", "votes"])
 @pytest.mark.parametrize("paradigm", ["project", "flatten"])
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -133,6 +133,10 @@ class ModelConfig:
     score_cube_coords: bool = True
     # targets
     centre_sampling: float = 0.2
+    # instances with fewer rows than this in a training block are left out of its instance
+    # targets (their points count as no instance, their cubes as negatives): slivers cut by the
+    # block's border, whose centroid the block cannot show. 0 keeps every instance (the paper)
+    target_min_rows: int = 0
     # decoding defaults
     score_threshold: float = 0.3
     mask_threshold: float = 0.5
@@ -177,6 +181,8 @@ class ModelConfig:
             raise ConfigError("project_widths / flatten_widths / score_widths: need at least one layer")
         if not 0.0 < self.centre_sampling <= 1.0:
             raise ConfigError(f"centre_sampling: must be in (0, 1], got {self.centre_sampling}")
+        if self.target_min_rows < 0:
+            raise ConfigError(f"target_min_rows: must be >= 0, got {self.target_min_rows}")
         for name in ("score_threshold", "mask_threshold", "nms_iou"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}: must be in [0, 1], got {getattr(self, name)}")

@@ -6,7 +6,8 @@ centre sampling, which the paper follows, with factor 0.2); along every axis the
 interval the region touches are positive, and the centroid's own cube always is. The positive cubes
 of an instance are therefore a box of cubes ``[cube_lo_k, cube_hi_k]`` (inclusive, per axis), which
 is why the project targets (per-axis ranges) and the flatten targets (the product of those ranges)
-describe the same set.
+describe the same set. With ``target_min_rows`` > 0, instances with fewer rows in the block are
+not targets at all (slivers cut by the border: the block cannot show where their centroid is).
 
 Layouts (N points, K instances, Ns cubes per axis, P positive flat cubes):
 
@@ -78,12 +79,22 @@ def instance_cube_boxes(xyz: np.ndarray, instance: np.ndarray, num_cubes: int, c
     return ids, r_lo, r_hi, centroid.astype(np.float32), inverse
 
 
+def drop_small_instances(instance: np.ndarray, min_rows: int) -> np.ndarray:
+    """``instance`` with every instance of fewer than ``min_rows`` rows set to 0 (none)."""
+    if min_rows <= 1:
+        return instance
+    ids, inverse, counts = np.unique(instance, return_inverse=True, return_counts=True)
+    small = (counts < min_rows) & (ids > 0)
+    return np.where(small[inverse.reshape(instance.shape)], 0, instance)
+
+
 def build_targets(xyz: np.ndarray, instance: np.ndarray, semantic: np.ndarray, config: ModelConfig,
                   with_flatten: bool = False) -> BlockTargets:
-    """Targets of a block: ``xyz (N, 3)`` block-local, ``instance (N,)`` (0 = none), ``semantic (N,)``."""
+    """Targets of a block: ``xyz (N, 3)`` block-local, ``instance (N,)`` (0 = none), ``semantic (N,)``.
+    Instances under ``config.target_min_rows`` rows are not targets (``instance`` then reads 0 there)."""
     ns = config.num_cubes
     xyz = np.asarray(xyz, dtype=np.float32)
-    instance = np.asarray(instance).astype(np.int64)
+    instance = drop_small_instances(np.asarray(instance).astype(np.int64), config.target_min_rows)
     ids, lo, hi, centroid, inverse = instance_cube_boxes(xyz, instance, ns, config.centre_sampling)
     k = len(ids)
     steps = np.arange(ns)
