@@ -12,13 +12,17 @@ best IoU of each). A block that is fitted in a few hundred steps while whole sca
 the heads have the capacity and the limit is learning across blocks, not the formulation; the
 number of blocks that can still be fitted shows how fast that changes. With several batches and
 BatchNorm, decoding also runs with each batch's own statistics and with exact averages over the
-blocks (``--set model.norm=block`` makes the three the same, so only one is reported).
+blocks (``--set model.norm=block`` makes the three the same, so only one is reported). The
+share is also given among the instances of at least ``--large-rows`` rows. Blocks and truths are
+chosen with every instance counted, so a run with ``--set model.target_min_rows=R`` (slivers
+left out of the training targets) fits the same blocks and is scored on the same instances.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import time
 from pathlib import Path
 
@@ -59,6 +63,8 @@ def main() -> None:
     parser.add_argument("--min-instances", type=int, default=4)
     parser.add_argument("--blocks", type=int, default=1, help="how many blocks to fit together")
     parser.add_argument("--batch", type=int, default=4, help="blocks per step (at most --blocks)")
+    parser.add_argument("--large-rows", type=int, default=100,
+                        help="also report the share found among instances of at least this many rows")
     parser.add_argument("--set", dest="sets", action="append", default=[], help="config override, as train's --set")
     args = parser.parse_args()
 
@@ -79,21 +85,28 @@ def main() -> None:
     net = build_network(config.model)
     if args.init:
         print(init_from_model(net, list(config.model.class_names), args.init, (), config.model.feature_names).describe(args.init))
-    pool = BlockDataset(data, config, 5000)
-    samples = []
+    # blocks and truths are chosen with every instance a target, whatever model.target_min_rows
+    # leaves out of the training targets, so runs with and without it fit the same blocks
+    full = dataclasses.replace(config, model=dataclasses.replace(config.model, target_min_rows=0))
+    pool, truth_pool = BlockDataset(data, config, 5000), BlockDataset(data, full, 5000)
+    samples, truths = [], []
     for i in range(len(pool)):
         if len(samples) == args.blocks:
             break
-        sample = pool[i]
-        if sample.targets.num_instances >= args.min_instances:
-            samples.append(sample)
+        truth = truth_pool[i].targets
+        if truth.num_instances >= args.min_instances:
+            samples.append(pool[i])
+            truths.append(truth)
     if len(samples) < args.blocks:
         raise SystemExit(f"only {len(samples)} blocks with {args.min_instances} instances among the first {len(pool)} samples")
     batch = min(args.batch, args.blocks)
     batches = [collate(samples[i:i + batch]) for i in range(0, len(samples), batch)]
-    counts = [s.targets.num_instances for s in samples]
-    print(f"{len(samples)} blocks: {sum(counts)} instances, "
-          f"{sum(int(s.targets.score.sum()) for s in samples)} positive cubes, {len(samples[0].features)} rows each")
+    counts = [t.num_instances for t in truths]
+    sizes = np.array([int((t.instance == k).sum()) for t in truths for k in t.instance_ids])
+    large = sizes >= args.large_rows
+    print(f"{len(samples)} blocks: {sum(counts)} instances ({int(large.sum())} of at least {args.large_rows} rows), "
+          f"{sum(int(t.score.sum()) for t in truths)} positive cubes, {len(samples[0].features)} rows each; "
+          f"training targets: {sum(s.targets.num_instances for s in samples)} instances")
     settings = DecodeSettings.from_config(config.model)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
 
@@ -105,17 +118,19 @@ def main() -> None:
         if batch_norm == "precise":
             model = precise_batch_norm(model, batches)
         ious = []
-        for features, nb, targets in batches:
+        for j, (features, nb, _) in enumerate(batches):
             with torch.no_grad():
                 pred = predict(model(features, nb)) if batch_norm == "batch" else infer(model, features, nb)
-            for b, t in enumerate(targets):
+            for b, t in enumerate(truths[j * batch:(j + 1) * batch]):
                 ious += best_ious(decode_block(pred.select(b), settings), t.instance.numpy(), t.instance_ids)
         return sum(i >= 0.5 for i in ious), ious
 
     def report(step: int) -> None:
         found, ious = found_share("eval")
         detail = f", best IoU per instance {ious}" if len(samples) == 1 else ""
-        line = f"step {step}: {found} of {len(ious)} instances found at IoU 0.5 ({100 * found / len(ious):.1f} %){detail}"
+        hits = np.array(ious) >= 0.5
+        line = (f"step {step}: {found} of {len(ious)} instances found at IoU 0.5 ({100 * found / len(ious):.1f} %; "
+                f"of at least {args.large_rows} rows {100 * hits[large].mean() if large.any() else 0.0:.1f} %){detail}")
         if len(batches) > 1 and config.model.norm == "batch":  # per-block norm: the three are the same
             in_batch, _ = found_share("batch")
             precise, _ = found_share("precise")

@@ -114,6 +114,34 @@ def test_ctrl_c_saves_last_and_exits_130(tmp_path, monkeypatch):
     assert trainer["step"] == 2
 
 
+
+
+def test_ctrl_c_while_waiting_for_a_batch_shuts_the_loader_workers_down_first(tmp_path, monkeypatch):
+    """Ctrl-C mostly lands while the main process waits for the DataLoader worker; the
+    interrupt's traceback then holds the loader's iterator. Its workers must be shut down (and
+    their queues released) before the interrupt leaves ``train``: the CLI's exit skips
+    finalisers, and the resource tracker would print a warning about leaked semaphores."""
+    import multiprocessing
+
+    from torch.utils.data import dataloader
+
+    real = dataloader._MultiProcessingDataLoaderIter._next_data
+    calls = {"n": 0}
+
+    def interrupted_wait(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(dataloader._MultiProcessingDataLoaderIter, "_next_data", interrupted_wait)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt) as caught:
+        train(tiny("validation.every=0", "run.workers=1"), run)
+    assert caught.value is not None  # the traceback is still held here, as in the CLI
+    assert multiprocessing.active_children() == []
+    assert json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())["step"] == 2
+
 @pytest.mark.slow
 def test_two_rank_ddp_keeps_identical_weights(tmp_path):
     run = tmp_path / "ddp"

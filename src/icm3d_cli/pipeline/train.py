@@ -223,8 +223,10 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     t_start = time.perf_counter() - state.seconds
     t_log, since_log = time.perf_counter(), 0
     sums: dict[str, float] = {}
+    batches = iter(loader)
+    interrupted = False
     try:
-        for step, (features, nb, targets) in zip(range(state.step, o.steps), loader):
+        for step, (features, nb, targets) in zip(range(state.step, o.steps), batches):
             lr = learning_rate(config, step)
             for group in optimizer.param_groups:
                 group["lr"] = lr
@@ -258,10 +260,16 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             if dist.world > 1 and config.validation.every > 0 and state.step % config.validation.every == 0:
                 torch.distributed.barrier()
     except KeyboardInterrupt:
+        interrupted = True  # re-raised below, once the loader is gone
+    # Dropping the loader's iterator (its last reference, now that the handled exception and its
+    # traceback are cleared) shuts its workers down and releases their queues' semaphores now:
+    # the process's exit skips finalisers (cli.app._exit), and the resource tracker would warn.
+    del batches
+    if interrupted:
         if dist.main:
             checkpoint(last_dir)
             log(f"interrupted: saved {last_dir} at step {state.step}")
-        raise
+        raise KeyboardInterrupt
     if dist.main:
         run_validation()
         checkpoint(last_dir)
