@@ -211,6 +211,43 @@ def test_workers_give_the_same_outputs_as_one_process(tmp_path, model):
 
 
 @pytest.mark.slow
+def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
+    """Ctrl-C signals the whole process group: the file workers ignore it and finish the files
+    they hold, the command exits 130 without warnings, no worker outlives it (an orphan would
+    keep the pipes open), and running the command again does the rest."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for i in range(8):
+        scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
+            "-o", str(out), "--workers", "2"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("*.icm3d.json")):
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)  # returns only once no process holds the pipes
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "leaked" not in err, err[-2000:]
+    done = sorted(p.name for p in out.glob("*.icm3d.ply"))
+    assert 1 <= len(done) < 8, done
+    for name in done:
+        assert read_scan(out / name).num_points == read_scan(tmp_path / "in" / name.replace(".icm3d", "")).num_points
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_files"] == 8 and summary["num_skipped"] == len(done) and summary["num_ok"] == 8 - len(done)
+
+@pytest.mark.slow
 @pytest.mark.skipif(not TRAINED.is_dir(), reason=f"the trained model {TRAINED} is not there yet")
 def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
     """The shipped model on the example room (seed 9001, never trained on) finds objects: at least

@@ -76,17 +76,12 @@ def start_for_command(model: Model, count: int, threads: int) -> BlockWorkers | 
 
 def _quiet(threads: int) -> None:
     import logging
-    import signal
 
     import torch
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
-    if sys.platform.startswith("linux"):  # die with the main process, even if it is killed
-        import ctypes
+    from icm3d_cli.pipeline.helper_process import follow_main_process
 
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:  # the parent died before that
-            os._exit(1)
+    follow_main_process()
     torch.set_num_threads(threads)
     logging.getLogger("icm3d").addHandler(logging.NullHandler())
 

@@ -296,8 +296,10 @@ _WORKER: dict[str, Any] = {}
 def _worker_init(folder: str, device: str, precision: str, threads: int, queue) -> None:
     import torch
 
+    from icm3d_cli.pipeline.helper_process import follow_main_process
     from icm3d_cli.pipeline.models import open_model
 
+    follow_main_process()
     torch.set_num_threads(threads)
     logger = logging.getLogger("icm3d")
     logger.handlers.clear()
@@ -335,12 +337,26 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
     workers = min(batch.workers, len(jobs))
     threads = max(1, (batch.threads or torch.get_num_threads()) // workers)
     by_index = {j.index: j for j in jobs}
+    interrupted = False
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
                              initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
         pending = {}
         for job in jobs:
             pending[pool.submit(_worker_run, job, options, batch)] = job
         started: set[int] = set()
+
+        def collect(fut) -> None:
+            job = pending.pop(fut)
+            try:
+                result = fut.result()
+            except BrokenProcessPool as e:
+                result = FileResult(job.input, job.ply, "failed", error=f"{job.input}: worker process died ({e})",
+                                    exit_code=EXIT_SOME_FAILED)
+            for message in result.warnings:
+                reporter.warning(message)
+            results[job.index] = result
+            reporter.file_done(job, result)
+
         try:
             while pending:
                 done, _ = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
@@ -354,19 +370,28 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
                         reporter.file_started(by_index[index])
                     reporter.blocks(by_index[index], d, total)
                 for fut in done:
-                    job = pending.pop(fut)
-                    try:
-                        result = fut.result()
-                    except BrokenProcessPool as e:
-                        result = FileResult(job.input, job.ply, "failed", error=f"{job.input}: worker process died ({e})",
-                                            exit_code=EXIT_SOME_FAILED)
-                    for message in result.warnings:
-                        reporter.warning(message)
-                    results[job.index] = result
-                    reporter.file_done(job, result)
+                    collect(fut)
+        except KeyboardInterrupt:
+            interrupted = True  # handled below, once this exception and its traceback are gone
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+        if interrupted:
+            # Ctrl-C: start no more files but let the workers finish theirs (they ignore it);
+            # a second Ctrl-C stops at once, and the workers die with this process
+            # (helper_process), their unfinished outputs not written
+            running = sum(f.running() for f in pending)
+            if running:
+                reporter.warning(f"interrupted: finishing the {running} file(s) in progress "
+                                 "(Ctrl-C again stops now); run the same command to do the rest")
+            pool.shutdown(wait=True, cancel_futures=True)
+            for fut in [f for f in pending if f.done() and not f.cancelled()]:
+                collect(fut)
+    if interrupted:
+        # the pool's queues and ours released now (the process's exit skips their finalisers,
+        # and the resource tracker would warn about their semaphores)
+        del pool, events, pending
+        raise KeyboardInterrupt
 
 
 # --- the batch -------------------------------------------------------------------------------
