@@ -384,7 +384,10 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
             if running:
                 reporter.warning(f"interrupted: finishing the {running} file(s) in progress "
                                  "(Ctrl-C again stops now); run the same command to do the rest")
-            pool.shutdown(wait=True, cancel_futures=True)
+            try:
+                pool.shutdown(wait=True, cancel_futures=True)
+            except KeyboardInterrupt:  # the second: leave now, without waiting again on the way out
+                pool.shutdown(wait=False)
             for fut in [f for f in pending if f.done() and not f.cancelled()]:
                 collect(fut)
     if interrupted:
