@@ -113,6 +113,45 @@ def test_las_with_classification_and_instance_extra_bytes(labelled, tmp_path):
     assert set(np.unique(np.asarray(las.classification)[seg.instance == 1])) == {10, 11}  # stray desk votes
 
 
+
+def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path):
+    """A LAS scan segmented beside itself: exporting to LAS keeps its standard dimensions and
+    extra bytes (the original classification as input_classification), and an export beside
+    it, which would be named like the scan, is refused even with --overwrite."""
+    laspy = pytest.importorskip("laspy")
+    rng = np.random.default_rng(3)
+    n = 500
+    header = laspy.LasHeader(point_format=3, version="1.4")
+    header.offsets, header.scales = [500000.0, 5000000.0, 0.0], [0.001] * 3
+    header.add_extra_dims([laspy.ExtraBytesParams(name="reflect", type=np.float32)])
+    src = laspy.LasData(header)
+    src.x, src.y, src.z = (rng.random((n, 3)) * [5, 4, 2] + [500123.4, 5000456.7, 300.0]).T
+    src.intensity = np.arange(n, dtype=np.uint16)
+    src.gps_time = np.arange(n) * 0.5
+    src.return_number = 1 + np.arange(n) % 3
+    src.classification = (np.arange(n) % 5).astype(np.uint8)
+    src.reflect = rng.random(n).astype(np.float32)
+    scan_path = tmp_path / "site.las"
+    src.write(str(scan_path))
+    before = scan_path.read_bytes()
+    instance = (np.arange(n) // 100).astype(np.int32)
+    from icm3d_cli.io import read_scan
+
+    write_scan(tmp_path / "site.icm3d.ply", read_scan(scan_path),
+               Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(n, 0.5, np.float32)))
+    (tmp_path / "site.icm3d.json").write_text(json.dumps({"input": str(scan_path), "classes": list(INDOOR_CLASSES)}))
+    for extra in ([], ["--overwrite"]):
+        refused = run("export", tmp_path / "site.icm3d.ply", "--to", "las", *extra)
+        assert refused.exit_code == 2 and "segmented from" in refused.stderr
+        assert scan_path.read_bytes() == before
+    assert run("export", tmp_path / "site.icm3d.ply", "--to", "las", "-o", tmp_path / "out").exit_code == 0
+    las = laspy.read(str(tmp_path / "out" / "site.las"))
+    assert np.abs(np.asarray(las.x) - np.asarray(src.x)).max() < 1e-6
+    for name in ("intensity", "gps_time", "return_number", "reflect"):
+        assert np.array_equal(np.asarray(las[name]), np.asarray(src[name])), name
+    assert np.array_equal(np.asarray(las.input_classification), np.asarray(src.classification))
+    assert np.array_equal(np.asarray(las.instance), instance)
+
 def test_pcd_npz_csv_and_colored_ply_read_back(labelled, tmp_path):
     import open3d as o3d
     from plyfile import PlyData

@@ -16,7 +16,14 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb), coordinates at 0.1 mm. Classification from
   the semantic class: ``--label-map`` (name or index -> code), else the documented default
   64 + class index (the user-definable range), 1 (unclassified) for -1. Extra-bytes dimensions
-  ``instance`` (int32), ``semantic`` (int32) and ``score`` (float32) hold the labels.
+  ``instance`` (int32), ``semantic`` (int32) and ``score`` (float32) hold the labels. The
+  input's other numeric fields are kept: in the standard dimension of their name where they
+  fit it (intensity, gps_time, return_number, ...), else as extra bytes of their own type (the
+  input's classification as ``input_classification``).
+
+No export replaces the file it reads, nor the scan that file was segmented from (the summary's
+``input``: ``X.las`` segmented beside itself would otherwise be replaced by its ``--to las``
+export), not even with ``--overwrite``.
 - ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them.
 - ``csv``: a header line and one comma-separated row per point, every field.
 - ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
@@ -56,6 +63,18 @@ class Labelled:
     score: np.ndarray
     class_names: list[str]
     name: str
+    # files an export must never replace: the labelled file and the scan segment read
+    protected: tuple[Path, ...] = ()
+
+    def check_target(self, path: Path, overwrite: bool) -> None:
+        """Refuse ``path`` if it is one of :attr:`protected` (whatever ``overwrite``), else if it
+        exists without ``overwrite``."""
+        target = path.resolve()
+        for k, source in enumerate(self.protected):
+            if target == source:
+                what = "its input" if k == 0 else "the scan it was segmented from"
+                raise UsageError(f"the output {path} would replace {what}; choose another -o folder")
+        check_writable(path, overwrite)
 
     def instance_ids(self) -> np.ndarray:
         return np.unique(self.instance[self.instance > 0])
@@ -93,19 +112,34 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     score = scan.extra.get("score")
     score = np.zeros(scan.num_points, np.float32) if score is None or score.ndim != 1 else score.astype(np.float32)
     names = classes
+    doc: dict = {}
+    summary = path.with_name(base_name(path) + ".icm3d.json")
+    if summary.is_file():
+        try:
+            doc = json.loads(summary.read_text(encoding="utf-8"))
+            doc = doc if isinstance(doc, dict) else {}
+        except (OSError, ValueError):
+            doc = {}
     if names is None:
-        summary = path.with_name(base_name(path) + ".icm3d.json")
-        if summary.is_file():
-            try:
-                names = list(json.loads(summary.read_text(encoding="utf-8")).get("classes") or []) or None
-            except (OSError, ValueError, AttributeError):
-                names = None
+        found = doc.get("classes")
+        names = [str(n) for n in found] if isinstance(found, list) and found else None
     if names is None and scan.class_names:
         names = list(scan.class_names)
     if names is None:
         top = int(semantic.max(initial=-1))
         names = [f"class_{k}" for k in range(top + 1)]
-    return Labelled(scan, scan.instance, semantic, score, names, base_name(path))
+    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), source_files(path, doc.get("input")))
+
+
+def source_files(labelled: Path, recorded: object) -> tuple[Path, ...]:
+    """The labelled file, then where the scan it was segmented from may lie: the summary's
+    ``input`` as recorded (relative to the working directory, as segment was given it) and by
+    name beside the labelled file."""
+    out = [labelled.resolve()]
+    if isinstance(recorded, str) and recorded:
+        given = Path(recorded)
+        out += [given.resolve(), (labelled.parent / given.name).resolve()]
+    return tuple(dict.fromkeys(out))
 
 
 # --- label maps ------------------------------------------------------------------------------
@@ -215,7 +249,7 @@ def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
 
     folder = out / f"{cloud.name}.instances"
     index_path = folder / "index.json"
-    check_writable(index_path, overwrite)
+    cloud.check_target(index_path, overwrite)
     rows = []
     scan = _plain(cloud)
     seg = _segmentation(cloud)
@@ -236,7 +270,7 @@ def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
 def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
     ids = scannet_ids(cloud.class_names, label_map)
     main = out / f"{cloud.name}.txt"
-    check_writable(main, overwrite)
+    cloud.check_target(main, overwrite)
     lines = []
     k = 0
     for inst in cloud.instance_ids().tolist():
@@ -263,7 +297,7 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
     names = s3dis_names(cloud.class_names, label_map)
     room = out / cloud.name
     main = room / f"{cloud.name}.txt"
-    check_writable(main, overwrite)
+    cloud.check_target(main, overwrite)
     counter: dict[str, int] = {}
     finite = cloud.scan.finite_mask()
     for inst in cloud.instance_ids().tolist():
@@ -282,7 +316,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     except ImportError:
         raise UsageError("LAS export needs laspy: install the extra with  pip install 'icm3d[las]'") from None
     path = out / f"{cloud.name}.las"
-    check_writable(path, overwrite)
+    cloud.check_target(path, overwrite)
     scan = cloud.scan
     finite = scan.finite_mask()
     if not finite.all():
@@ -292,11 +326,15 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     xyz = scan.xyz.astype(np.float64)
     header.offsets = np.floor(xyz.min(axis=0))
     header.scales = np.array([1e-4, 1e-4, 1e-4])
+    standard, extra = las_fields(cloud, header.point_format)
     header.add_extra_dims([laspy.ExtraBytesParams(name="instance", type=np.int32, description="icm3d instance id"),
                            laspy.ExtraBytesParams(name="semantic", type=np.int32, description="icm3d class index"),
-                           laspy.ExtraBytesParams(name="score", type=np.float32, description="icm3d instance score")])
+                           laspy.ExtraBytesParams(name="score", type=np.float32, description="icm3d instance score")]
+                          + [laspy.ExtraBytesParams(name=name, type=values.dtype) for name, values in extra.items()])
     las = laspy.LasData(header)
     las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    for name, values in {**standard, **extra}.items():
+        las[name] = values
     if scan.rgb is not None:
         rgb16 = scan.rgb.astype(np.uint16) * 257
         las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
@@ -310,11 +348,46 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     return path
 
 
+LAS_OWN = {"x", "y", "z", "red", "green", "blue", "instance", "semantic", "score"}
+LAS_NAME_BYTES = 32
+
+
+def las_fields(cloud: Labelled, point_format) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The input's other fields for a LAS file of ``point_format``: ``(standard, extra)``.
+    A field named like a standard dimension (intensity, gps_time, return_number, ...) whose
+    values fit it goes there; the others become extra-bytes dimensions of their own type
+    (``classification`` as ``input_classification``: the standard one holds the classes).
+    Non-numeric fields are left out."""
+    from icm3d_cli.io.fields import output_columns, scalar_columns
+
+    standard: dict[str, np.ndarray] = {}
+    extra: dict[str, np.ndarray] = {}
+    names = set(point_format.dimension_names)
+    for name, values in scalar_columns(output_columns(_plain(cloud), _segmentation(cloud))).items():
+        if name in LAS_OWN or values.dtype.kind not in "biuf":
+            continue
+        values = values.astype(np.uint8) if values.dtype.kind == "b" else values
+        if name in names and name != "classification":
+            info = point_format.dimension_by_name(name)
+            integral = values.dtype.kind in "iu" or bool(np.all(np.mod(values, 1) == 0))
+            fits = info.kind.name == "FloatingPoint" or (
+                integral and len(values) > 0 and info.min <= values.min() and values.max() <= info.max)
+            if fits or len(values) == 0:
+                standard[name] = values
+                continue
+        label = name if name not in names else f"input_{name}"
+        label = label.encode("utf-8")[:LAS_NAME_BYTES].decode("utf-8", "ignore")
+        while label in extra or label in names or label in LAS_OWN:
+            label = "_" + label[:LAS_NAME_BYTES - 1]
+        extra[label] = values.astype(values.dtype.newbyteorder("<"))
+    return standard, extra
+
+
 def write_csv(cloud: Labelled, out: Path, overwrite: bool) -> Path:
     from icm3d_cli.io.fields import output_columns, scalar_columns
 
     path = out / f"{cloud.name}.csv"
-    check_writable(path, overwrite)
+    cloud.check_target(path, overwrite)
     columns = scalar_columns(output_columns(_plain(cloud), _segmentation(cloud)))
     formats = []
     for values in columns.values():
@@ -341,8 +414,7 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
         scan = coloured_scan(scan, seg, color_by)
     else:
         path = out / f"{cloud.name}.{fmt}"
-    if path.resolve() == Path(str(cloud.scan.source)).resolve():
-        raise UsageError(f"the output {path} would replace its input; choose another -o folder")
+    cloud.check_target(path, overwrite)
     return write_scan(path, scan, seg, overwrite=overwrite)
 
 
