@@ -210,6 +210,27 @@ def test_workers_give_the_same_outputs_as_one_process(tmp_path, model):
         assert (tmp_path / "serial" / f"w{i}.icm3d.ply").read_bytes() == (tmp_path / "pool" / f"w{i}.icm3d.ply").read_bytes()
 
 
+def test_output_folders_that_cannot_be_written_are_usage_errors_naming_the_file(tmp_path, model):
+    src = scan_file(tmp_path / "s.ply", seed=4)
+    (tmp_path / "afile").write_text("")
+    result = run("segment", src, "-m", model, "-o", tmp_path / "afile")
+    assert result.exit_code == 2 and "not a folder" in result.stderr and "internal" not in result.stderr
+    huge = tmp_path / "mm.npy"
+    np.save(huge, np.random.default_rng(0).random((500, 3)) * [4000, 3000, 2500])  # millimetres
+    mixed = run("segment", huge, src, "-m", model, "-o", tmp_path / "out")
+    assert mixed.exit_code == 1
+    row = [r for r in json.loads((tmp_path / "out" / "summary.json").read_text())["files"] if r["status"] == "failed"]
+    assert row[0]["error"].startswith(str(huge)) and "too large to tile" in row[0]["error"]
+    if os.geteuid() != 0:  # root may write anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o555)
+        try:
+            denied = run("segment", src, "-m", model, "-o", locked)
+            assert denied.exit_code == 2 and "permission" in denied.stderr
+        finally:
+            locked.chmod(0o755)
+
 @pytest.mark.slow
 def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
     """Ctrl-C signals the whole process group: the file workers ignore it and finish the files

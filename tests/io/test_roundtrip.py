@@ -277,3 +277,33 @@ def test_local_xyz_in_float32_equals_the_rounded_float64_difference():
         assert got.dtype == np.float32
         np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(Scan(xyz=xyz.astype(np.float64)).local_xyz(), want)
+
+
+def test_integer_coordinates_wider_than_float32_holds_stay_exact(tmp_path):
+    """int32/int64 coordinates (a millimetre grid of georeferenced data) are read as float64,
+    exact; small integer types still fit float32."""
+    from icm3d_cli.io import read_scan
+
+    rng = np.random.default_rng(5)
+    mm = np.round((rng.random((500, 3)) * [5, 4, 2.5] + [500000, 5000000, 100]) * 1000).astype(np.int64)
+    np.save(tmp_path / "mm.npy", mm)
+    scan = read_scan(tmp_path / "mm.npy")
+    assert scan.xyz.dtype == np.float64
+    np.testing.assert_array_equal(scan.xyz, mm)
+    np.save(tmp_path / "small.npy", rng.integers(0, 1000, (50, 3)).astype(np.int16))
+    assert read_scan(tmp_path / "small.npy").xyz.dtype == np.float32
+
+
+def test_check_out_dir_names_what_is_wrong(tmp_path, monkeypatch):
+    from icm3d_cli.errors import UsageError
+    from icm3d_cli.io.atomic import check_out_dir
+
+    check_out_dir(tmp_path / "new" / "deeper")  # created later: its parent is writable
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(UsageError, match="exists and is not a folder"):
+        check_out_dir(tmp_path / "afile")
+    with pytest.raises(UsageError, match="is not a folder"):
+        check_out_dir(tmp_path / "afile" / "sub")
+    monkeypatch.setattr("os.access", lambda path, mode: False)  # as for a user without the right
+    with pytest.raises(UsageError, match=f"no permission to write in {tmp_path}"):
+        check_out_dir(tmp_path / "new")

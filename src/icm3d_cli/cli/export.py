@@ -12,8 +12,13 @@ from icm3d_cli.cli.console import error_line, info, report_errors
 
 def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: bool, label_map: Path | None,
                    classes: Path | None, fields: str | None, color_by: str) -> None:
+    from icm3d_cli.errors import UsageError
     from icm3d_cli.export.clouds import expand_labelled, export_cloud, load_labelled, parse_label_map, read_class_list
+    from icm3d_cli.io.atomic import check_out_dir
 
+    if out_dir is not None:
+        with report_errors():
+            check_out_dir(out_dir)
     mapping = parse_label_map(label_map) if label_map else None
     names = read_class_list(classes) if classes else None
     paths = expand_labelled(inputs)
@@ -22,7 +27,11 @@ def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: 
         try:
             with report_errors():
                 cloud = load_labelled(path, names, fields)
-                written = export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by)
+                try:
+                    written = export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by)
+                except OSError as e:  # e.g. no permission beside the input (the file: a temporary name)
+                    folder = Path(e.filename).parent if e.filename else out_dir or path.parent
+                    raise UsageError(f"cannot write in {folder} ({e.strerror or e})", path) from None
                 info(f"wrote {written} ({len(cloud.instance_ids())} instances)")
         except typer.Exit as e:
             failures, last_code = failures + 1, e.exit_code

@@ -12,7 +12,22 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from icm3d_cli.errors import OutputExistsError
+from icm3d_cli.errors import OutputExistsError, UsageError
+
+
+def check_out_dir(folder: str | os.PathLike[str], option: str = "-o") -> None:
+    """Refuse an output folder that cannot be one: an existing file, or a folder (or, if it does
+    not exist yet, its nearest existing parent) this process may not write into."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{option} {folder}: exists and is not a folder")
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{option} {folder}: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {folder}: no permission to write in {existing}")
 
 
 def check_writable(path: Path, overwrite: bool) -> None:

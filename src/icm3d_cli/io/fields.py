@@ -152,7 +152,10 @@ def scan_from_columns(
     if any(n is None for n in found):
         raise InputError(f"no coordinates: expected fields {'/'.join(xyz_names)}, got {', '.join(columns)}", path)
     xyz_cols = [columns.pop(n) for n in found]  # type: ignore[arg-type]
-    dtype = np.float64 if any(c.dtype == np.float64 for c in xyz_cols) else np.float32
+    # float32 holds integers exactly only up to 2**24: wider integer coordinates (millimetre
+    # grids of georeferenced data) need float64, like float64 ones
+    wide = any(c.dtype == np.float64 or (c.dtype.kind in "iu" and c.dtype.itemsize > 2) for c in xyz_cols)
+    dtype = np.float64 if wide else np.float32
     if not all(np.issubdtype(c.dtype, np.number) for c in xyz_cols):
         raise InputError("coordinates are not numeric", path)
     xyz = np.stack([c.astype(dtype, copy=False) for c in xyz_cols], axis=1)

@@ -26,7 +26,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from icm3d_cli.errors import EXIT_SOME_FAILED, Icm3dError, InputError, UsageError
+from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
+from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan, unit_warning
 
@@ -154,6 +155,8 @@ def plan_jobs(inputs: Sequence[str | Path], out_dir: Path | None = None, recursi
     """One job per input file (see :func:`~icm3d_cli.pipeline.batch.expand_inputs`); glob matches
     that are icm3d outputs are left out; two inputs that would write the same output are a usage
     error; no file at all is an input error."""
+    if out_dir is not None:
+        check_out_dir(out_dir)
     seen: dict[Path, None] = {}
     targets: list[tuple[Path, Path]] = []
     for item in inputs:
@@ -273,7 +276,13 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
         doc = scan_summary(scan, segmentation, model.name, model.sha256, model.class_names, settings, timings)
         write_bytes_atomic(job.json, (json.dumps(doc, indent=2) + "\n").encode("utf-8"), overwrite=True)
     except Icm3dError as e:
-        result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
+        message = str(e) if e.path else f"{job.input}: {e}"  # every line names its file
+        result.status, result.error, result.exit_code = "failed", message, e.exit_code
+        result.traceback = traceback.format_exc()
+    except OSError as e:  # writing the outputs (reading raises InputError): choose another -o
+        result.status, result.exit_code = "failed", EXIT_USAGE
+        folder = Path(e.filename).parent if e.filename else job.ply.parent  # the file: a temporary name
+        result.error = f"{job.input}: cannot write in {folder} ({e.strerror or e})"
         result.traceback = traceback.format_exc()
     except MemoryError:
         result.status, result.error, result.exit_code = "failed", f"{job.input}: out of memory", EXIT_SOME_FAILED
@@ -455,5 +464,8 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
         reporter.close()
         ordered = [results[j.index] for j in jobs if j.index in results]
         if summary is not None and ordered:
-            write_summary(summary, model, ordered)
+            try:
+                write_summary(summary, model, ordered)
+            except OSError as e:
+                log.warning("cannot write %s (%s)", summary, e.strerror or e)
     return BatchResult(jobs, [results[j.index] for j in jobs], summary)
