@@ -307,3 +307,25 @@ def test_check_out_dir_names_what_is_wrong(tmp_path, monkeypatch):
     monkeypatch.setattr("os.access", lambda path, mode: False)  # as for a user without the right
     with pytest.raises(UsageError, match=f"no permission to write in {tmp_path}"):
         check_out_dir(tmp_path / "new")
+
+
+def test_unnamed_columns_are_colours_only_when_they_can_be_and_pts_has_intensity_first(tmp_path, caplog):
+    from icm3d_cli.io import read_scan
+
+    rng = np.random.default_rng(6)
+    xyz = rng.random((40, 3)) * 3
+    rgb = rng.integers(0, 256, (40, 3))
+    np.save(tmp_path / "normals.npy", np.hstack([xyz, np.tile([0.2, -0.9, 0.1], (40, 1))]))
+    with caplog.at_level("WARNING", logger="icm3d"):
+        normals = read_scan(tmp_path / "normals.npy")
+    assert normals.rgb is None and np.array_equal(normals.extra["c4"], np.full(40, -0.9))
+    assert "not read as colours" in caplog.text
+    np.save(tmp_path / "rgb.npy", np.hstack([xyz, rgb]))
+    assert np.array_equal(read_scan(tmp_path / "rgb.npy").rgb, rgb)
+    pts = tmp_path / "scan.pts"  # Leica: a count line, then x y z intensity r g b
+    with open(pts, "w") as f:
+        f.write("40\n")
+        np.savetxt(f, np.hstack([xyz, np.full((40, 1), -500), rgb]), fmt="%.6f %.6f %.6f %d %d %d %d")
+    scan = read_scan(pts)
+    assert np.array_equal(scan.rgb, rgb) and np.array_equal(scan.extra["intensity"], np.full(40, -500.0))
+    np.testing.assert_allclose(scan.xyz, xyz, atol=1e-6)

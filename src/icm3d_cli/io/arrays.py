@@ -1,7 +1,8 @@
 """NumPy files.
 
-- NPY: an ``(N, k)`` array. Columns 0-2 are x, y, z; with k >= 6, columns 3-5 are r, g, b (0-255
-  or 0-1); further columns are kept as ``c6``, ``c7``, ... and become labels with
+- NPY: an ``(N, k)`` array. Columns 0-2 are x, y, z; with k >= 6, columns 3-5 are r, g, b if
+  their values can be colours (0-255 or 0-1; else ``c3``-``c5``, with a warning); further
+  columns are kept as ``c6``, ``c7``, ... and become labels with
   ``--fields instance=7,semantic=6``.
 - NPZ: named arrays: coordinates as ``xyz``/``coord``/``points``/``positions`` (N, 3), colours as
   ``rgb``/``color``/``colors`` (N, 3), labels as ``instance``/``semantic`` (and the usual aliases),
@@ -37,7 +38,7 @@ def read_npy(path: Path, fields: FieldMap | None = None) -> Scan:
         raise InputError(f"expected an (N, 3+) array, got shape {array.shape}", path)
     if array.dtype.names or not np.issubdtype(array.dtype, np.number):
         raise InputError(f"expected a plain numeric array, got {array.dtype}", path)
-    return scan_from_columns(unnamed_columns(array), path, fields)
+    return scan_from_columns(unnamed_columns(array, source=path), path, fields)
 
 
 def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:

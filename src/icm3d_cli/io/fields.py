@@ -72,14 +72,31 @@ def column_name(index: int) -> str:
     return f"c{index}"
 
 
-def unnamed_columns(table: np.ndarray) -> dict[str, np.ndarray]:
-    """Columns of an ``(N, k >= 3)`` table without names: x, y, z; red, green, blue when
-    ``k >= 6``; then ``c6``, ``c7``, ... (name labels among them with ``--fields``)."""
+def looks_like_colours(values: np.ndarray) -> bool:
+    """Columns that can be colours: finite, 0-255 (0-1 floats included)."""
+    return bool(values.size == 0 or (np.isfinite(values).all() and values.min() >= 0 and values.max() <= 255))
+
+
+def unnamed_columns(table: np.ndarray, intensity_first: bool = False, source: object = None) -> dict[str, np.ndarray]:
+    """Columns of an ``(N, k >= 3)`` table without names: x, y, z; then red, green, blue when
+    there are three more columns whose values can be colours (0-255 or 0-1; anything else, such
+    as normals, is not silently clipped into colours: those columns keep plain names, with a
+    warning); then ``c<j>`` for column ``j`` (name labels among them with ``--fields``).
+    ``intensity_first`` (Leica PTS, ``x y z intensity r g b``): column 3 is ``intensity``."""
     columns = {"x": table[:, 0], "y": table[:, 1], "z": table[:, 2]}
     start = 3
-    if table.shape[1] >= 6:
-        columns.update(red=table[:, 3], green=table[:, 4], blue=table[:, 5])
-        start = 6
+    if intensity_first and table.shape[1] >= 4:
+        columns["intensity"] = table[:, 3]
+        start = 4
+    if table.shape[1] >= start + 3:
+        rgb = table[:, start:start + 3]
+        if looks_like_colours(rgb):
+            columns.update(red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
+            start += 3
+        else:
+            names = ", ".join(column_name(j) for j in range(start, start + 3))
+            log.warning("%s: columns %d-%d hold values outside 0-255, so they are not read as colours "
+                        "(kept as %s)", source or "cloud", start, start + 2, names)
     for j in range(start, table.shape[1]):
         columns[column_name(j)] = table[:, j]
     return columns

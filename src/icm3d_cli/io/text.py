@@ -2,8 +2,9 @@
 
 An optional header line names the columns (``x,y,z,red,green,blue,instance``; ``//X Y Z`` and
 ``# x y z`` as other tools write them). Without one, columns are x, y, z, then r, g, b when there
-are at least six (S3DIS's ``x y z r g b``), then ``c6``, ``c7``, ... (use ``--fields``). A first
-line holding a single integer (a point count, as in PTS files) is skipped. Coordinates are read as
+are at least six whose values can be colours (S3DIS's ``x y z r g b``), then ``c6``, ``c7``, ...
+(use ``--fields``); a ``.pts`` file of 4 or 7 columns is Leica's ``x y z intensity [r g b]``. A
+first line holding a single integer (a point count, as in PTS files) is skipped. Coordinates are read as
 float64: text carries any precision.
 """
 
@@ -62,4 +63,6 @@ def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
         return scan_from_columns(columns, path, fields, xyz_names=("x", "y", "z"))
     if table.shape[1] < 3:
         raise InputError(f"expected at least 3 columns (x y z), got {table.shape[1]}", path)
-    return scan_from_columns(unnamed_columns(table), path, fields)
+    # Leica PTS: x y z intensity [r g b]
+    pts = path.suffix.lower() == ".pts" and table.shape[1] in (4, 7)
+    return scan_from_columns(unnamed_columns(table, intensity_first=pts, source=path), path, fields)
