@@ -231,6 +231,16 @@ def test_output_folders_that_cannot_be_written_are_usage_errors_naming_the_file(
         finally:
             locked.chmod(0o755)
 
+def test_outputs_of_another_input_with_the_same_name_are_not_taken_as_done(tmp_path, model):
+    first = scan_file(tmp_path / "a" / "w.ply", seed=1)
+    second = tmp_path / "b" / "w.npy"
+    second.parent.mkdir()
+    np.save(second, read_scan(first).xyz)
+    assert run("segment", first, "-m", model, "-o", tmp_path / "out").exit_code == 0
+    clash = run("segment", second, "-m", model, "-o", tmp_path / "out")
+    assert clash.exit_code == 2 and "written for w.ply" in clash.stderr
+    assert run("segment", first, "-m", model, "-o", tmp_path / "out").exit_code == 0  # its own: skipped
+
 @pytest.mark.slow
 def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
     """Ctrl-C signals the whole process group: the file workers ignore it and finish the files

@@ -329,3 +329,30 @@ def test_unnamed_columns_are_colours_only_when_they_can_be_and_pts_has_intensity
     scan = read_scan(pts)
     assert np.array_equal(scan.rgb, rgb) and np.array_equal(scan.extra["intensity"], np.full(40, -500.0))
     np.testing.assert_allclose(scan.xyz, xyz, atol=1e-6)
+
+
+def test_what_a_ply_reader_leaves_out_is_named(tmp_path, caplog):
+    from plyfile import PlyData, PlyElement
+
+    from icm3d_cli.io import read_scan
+
+    vertex = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("feat", "O")])
+    vertex["x"] = [0, 1, 0]
+    vertex["feat"] = [np.array([1, 2], np.uint8)] * 3
+    face = np.array([(np.array([0, 1, 2], np.int32),)], dtype=[("vertex_indices", "O")])
+    PlyData([PlyElement.describe(vertex, "vertex", val_types={"feat": "u1"}, len_types={"feat": "u1"}),
+             PlyElement.describe(face, "face")]).write(str(tmp_path / "mesh.ply"))
+    with caplog.at_level("WARNING", logger="icm3d"):
+        scan = read_scan(tmp_path / "mesh.ply")
+    assert scan.num_points == 3 and "feat" not in scan.extra
+    assert "list property 'feat'" in caplog.text and "element 'face'" in caplog.text
+
+
+def test_a_ragged_text_cloud_is_a_plain_input_error(tmp_path):
+    from icm3d_cli.errors import InputError
+    from icm3d_cli.io import read_scan
+
+    (tmp_path / "bad.txt").write_text("0 0 0\n1 1 1\n2 2\n")
+    with pytest.raises(InputError, match="malformed text cloud") as caught:
+        read_scan(tmp_path / "bad.txt")
+    assert "usecols" not in str(caught.value)

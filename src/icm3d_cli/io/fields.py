@@ -199,7 +199,7 @@ def scan_from_columns(
     bad = int((~np.isfinite(xyz).all(axis=1)).sum())
     if bad:
         log.warning(
-            "%s: %d of %d points have non-finite coordinates; they are kept and left unlabelled",
+            "%s: %d of %d points have non-finite coordinates (kept as they are; segment leaves them unlabelled)",
             path or "input", bad, len(xyz),
         )
     return Scan(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,8 @@ import numpy as np
 from icm3d_cli.errors import InputError
 from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns
 from icm3d_cli.scan import Scan
+
+log = logging.getLogger("icm3d")
 
 # numpy kinds PLY can store; 64-bit integers and bools are narrowed on write.
 _PLY_SAFE = {np.dtype(t) for t in ("i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8")}
@@ -28,11 +31,16 @@ def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
         raise InputError("PLY has no vertex element", path)
     vertex = ply["vertex"]
     columns: dict[str, np.ndarray] = {}
+    dropped = []
     for prop in vertex.properties:
         values = vertex.data[prop.name]
         if values.dtype == object:  # list property: not per-point scalar data
+            dropped.append(f"list property {prop.name!r}")
             continue
         columns[prop.name] = np.ascontiguousarray(values).astype(values.dtype.newbyteorder("="), copy=False)
+    dropped += [f"element {e.name!r}" for e in ply.elements if e.name != "vertex"]
+    if dropped:
+        log.warning("%s: %s not read (only the vertices' scalar properties are)", path, ", ".join(dropped))
     return scan_from_columns(columns, path, fields)
 
 

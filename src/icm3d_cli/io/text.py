@@ -53,7 +53,8 @@ def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
     try:
         table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None)
     except ValueError as e:
-        raise InputError(f"malformed text cloud ({e})", path) from e
+        reason = str(e).split("; use `usecols`")[0]  # NumPy's advice names its own API
+        raise InputError(f"malformed text cloud ({reason})", path) from e
     if table.shape[0] == 0:
         raise InputError("the cloud has no points", path)
     if names is not None:

@@ -235,13 +235,19 @@ def coloured_scan(scan: Scan, segmentation: Segmentation, color_by: str) -> Scan
 
 
 def _existing(job: Job) -> FileResult:
-    """A skipped job, with its counts read back from its JSON where possible."""
+    """A skipped job, with its counts read back from its JSON where possible; failed (exit 2)
+    if that JSON says another input wrote the outputs (``scan.las`` done, now ``scan.laz``)."""
     points = instances = None
     try:
         doc = json.loads(job.json.read_text(encoding="utf-8"))
         points, instances = doc.get("num_points"), doc.get("num_instances")
+        recorded = doc.get("input_name")
     except (OSError, ValueError, AttributeError):
-        pass
+        recorded = None
+    if isinstance(recorded, str) and recorded != job.input.name:
+        return FileResult(job.input, job.ply, "failed", exit_code=EXIT_USAGE,
+                          error=f"{job.input}: {job.ply} exists but was written for {recorded}; "
+                                "pass --overwrite or choose another -o folder")
     return FileResult(job.input, job.ply, "skipped", points, instances)
 
 
