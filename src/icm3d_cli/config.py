@@ -35,6 +35,17 @@ class OptimConfig:
     steps: int = 1000
     grad_clip: float = 10.0
 
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "lr_decay_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"optim.{name}: must be at least 1, got {getattr(self, name)}")
+        if not self.lr_decay > 0:
+            raise ValueError(f"optim.lr_decay: must be positive, got {self.lr_decay}")
+        if not self.lr >= 0:  # 0 is allowed: the weights stay as they are (BatchNorm statistics still move)
+            raise ValueError(f"optim.lr: must be >= 0, got {self.lr}")
+        if not (self.weight_decay >= 0 and self.grad_clip >= 0):
+            raise ValueError("optim.weight_decay and optim.grad_clip: must be >= 0 (grad_clip 0: no clipping)")
+
 
 @dataclass(frozen=True)
 class DataConfig:

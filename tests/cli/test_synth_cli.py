@@ -39,3 +39,13 @@ def test_synth_is_deterministic_and_refuses_overwrite(tmp_path):
 def test_synth_unknown_kind(tmp_path):
     result = runner.invoke(app, ["synth", "forest", "-o", str(tmp_path)])
     assert result.exit_code == 2 and "forest" in result.stderr
+
+
+def test_synth_point_counts_and_output_folder_are_checked(tmp_path):
+    for points in ("0", "-5"):
+        result = runner.invoke(app, ["synth", "tabletop", "-o", str(tmp_path / "t"), "--points", points])
+        assert result.exit_code == 2 and "--points" in result.stderr
+    (tmp_path / "afile").write_text("")
+    result = runner.invoke(app, ["synth", "tabletop", "-o", str(tmp_path / "afile"), "--points", "100"])
+    assert result.exit_code == 2 and "not a folder" in result.stderr
+    assert not (tmp_path / "t").exists()

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -92,6 +93,33 @@ def test_bad_data_spec_exit_2(tmp_path):
 def test_learning_rate_steps_down():
     cfg = tiny("optim.lr=0.001", "optim.lr_decay=0.5", "optim.lr_decay_steps=10")
     assert [learning_rate(cfg, s) for s in (0, 9, 10, 25)] == [0.001, 0.001, 0.0005, 0.00025]
+
+
+def test_a_start_that_fails_before_a_checkpoint_leaves_a_folder_a_new_start_can_use(tmp_path):
+    run = tmp_path / "run"
+    unlabelled = tmp_path / "unl"
+    unlabelled.mkdir()
+    for i in range(2):
+        np.savez(unlabelled / f"s{i}.npz", xyz=np.random.default_rng(i).random((500, 3)).astype(np.float32))
+    (unlabelled / "classes.txt").write_text("wall\nchair\n")
+    failed = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run), "--data", f"folder:{unlabelled}",
+                                 "--set", "data.val=\"\""])
+    assert failed.exit_code == 3
+    resumed = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run), "--resume"])
+    assert resumed.exit_code == 2 and "holds no checkpoint" in resumed.stderr
+    nowhere = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(tmp_path / "none"), "--resume"])
+    assert nowhere.exit_code == 2 and not (tmp_path / "none").exists()
+    fresh = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run), "--set", "validation.every=0"])
+    assert fresh.exit_code == 0, fresh.stderr
+    again = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run)])
+    assert again.exit_code == 2 and "already holds a run" in again.stderr
+
+
+@pytest.mark.parametrize("override", ["optim.steps=0", "optim.steps=-3", "optim.batch_size=0", "optim.lr=-1e-3"])
+def test_steps_batch_and_rate_must_be_positive(override, tmp_path):
+    result = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--set", override])
+    assert result.exit_code == 2 and override.split("=")[0] in result.stderr
+    assert not (tmp_path / "r").exists()
 
 
 def test_ctrl_c_saves_last_and_exits_130(tmp_path, monkeypatch):

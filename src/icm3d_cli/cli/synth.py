@@ -36,6 +36,11 @@ def synth(
             raise UsageError(f"unknown scene kind {kind!r} (choose {', '.join(KINDS)})")
         if count < 1 or start < 0:
             raise UsageError("--count must be at least 1 and --start at least 0")
+        if points is not None and points < 1:
+            raise UsageError(f"--points must be at least 1, got {points}")
+        from icm3d_cli.io.atomic import check_out_dir
+
+        check_out_dir(out_dir)
         class_names: list[str] | None = None
         for offset, scan in enumerate(generate_scans(kind, count, seed=seed, start=start, num_points=points)):
             path = out_dir / f"{kind}-s{seed}-{start + offset:04d}.ply"

@@ -153,8 +153,12 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
         raise UsageError(f"optim.batch_size={o.batch_size} must be a multiple of the {dist.world} processes")
     last_dir, best_dir = run_dir / "checkpoints" / "last", run_dir / "checkpoints" / "best"
     metrics_path = run_dir / "metrics.jsonl"
-    if dist.main and not resume and (run_dir / "config.toml").exists():
+    # a run is there once it has a checkpoint: a start that failed before one (bad data, say)
+    # leaves a folder that a fresh start may reuse and --resume cannot
+    if dist.main and not resume and find_checkpoint(last_dir) is not None:
         raise UsageError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another -o")
+    if resume and find_checkpoint(last_dir) is None:
+        raise UsageError(f"--resume: {last_dir} holds no checkpoint")
 
     torch.manual_seed(config.run.seed)
     network = build_network(config.model).to(dev)
@@ -168,9 +172,9 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if dist.main:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
+        if not resume and metrics_path.exists():  # left by a start that saved no checkpoint
+            metrics_path.unlink()
     if resume:
-        if find_checkpoint(last_dir) is None:
-            raise UsageError(f"--resume: {last_dir} holds no checkpoint")
         record = load_training_state(last_dir, network, optimizer)
         state = TrainState(record["step"], record.get("best"), record.get("best_step"), record.get("seconds", 0.0),
                            record.get("last_val", {}))
