@@ -80,7 +80,8 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
 def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
                         workers: BlockWorkers | None = None, **options: Any) -> Segmentation:
     """:func:`segment` for a :class:`Scan` (what ``icm3d_cli.io.read_scan`` returns)."""
-    segmentation, _ = segment_scan(scan, _model(model), SegmentOptions(**options), workers=workers)
+    settings = SegmentOptions.from_options(**options)  # before the model loads: a typo fails at once
+    segmentation, _ = segment_scan(scan, _model(model), settings, workers=workers)
     return segmentation
 
 

@@ -70,6 +70,22 @@ def test_info_batch_goes_on_past_bad_file(tmp_path):
     assert "bad.pcd" in result.stderr
 
 
+def test_info_describes_the_clouds_of_a_folder_and_names_missing_and_empty_ones(tmp_path):
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    write_scan(scans / "a.ply", make_scan(n=10))
+    write_scan(scans / "a.icm3d.ply", make_scan(n=11))  # an output is a cloud worth describing too
+    (scans / "notes.md").write_text("not a cloud")
+    result = run("info", "--json", str(scans))
+    assert result.exit_code == 0, result.stderr
+    assert [json.loads(line)["points"] for line in result.stdout.splitlines()] == [11, 10]
+    (tmp_path / "empty").mkdir()
+    missing = run("info", str(tmp_path / "empty"), str(tmp_path / "absent"), str(scans / "a.ply"))
+    assert missing.exit_code == 1
+    assert "empty: holds no point-cloud files" in missing.stderr and "absent: no such file" in missing.stderr
+    assert "2 of 3 files could not be read" in missing.stderr
+
+
 def test_verbose_shows_traceback(tmp_path):
     (tmp_path / "bad.ply").write_text("not a ply\n")
     result = run("--verbose", "info", str(tmp_path / "bad.ply"))

@@ -45,7 +45,11 @@ def test_bad_arrays_and_options_raise_icm3d_errors(model_folder, tmp_path):
         api.segment(np.zeros((4, 3)), np.zeros((3, 3)), model=model_folder)
     with pytest.raises(UsageError):
         api.segment(np.zeros((4, 3)), model=model_folder, nms_iou=3.0)
-    with pytest.raises(TypeError):
+    with pytest.raises(UsageError, match="unknown segment option 'no_such_option'; the options are: block_size"):
         api.segment(np.zeros((4, 3)), model=model_folder, no_such_option=1)
+    for bad, kind in ((dict(score_threshold="x"), "a number"), (dict(min_points=2.5), "a whole number"),
+                      (dict(pad_blocks="yes"), "true or false"), (dict(stride=True), "a number")):
+        with pytest.raises(UsageError, match=f"{next(iter(bad))} must be {kind}, got"):
+            api.segment(np.zeros((4, 3)), model=model_folder, **bad)
     with pytest.raises(ModelError):
         api.load_model(tmp_path / "absent")

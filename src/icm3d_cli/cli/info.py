@@ -35,23 +35,43 @@ def describe(path: Path, fmt: str | None, fields: str | None) -> dict[str, Any]:
     return row
 
 
+def _files_of(path: Path) -> list[Path]:
+    """The file itself, or the point-cloud files of a folder or glob (an empty folder is an error)."""
+    from icm3d_cli.errors import InputError
+    from icm3d_cli.pipeline.batch import expand_inputs
+
+    files = expand_inputs([path], include_outputs=True)
+    if not files:
+        raise InputError("holds no point-cloud files (.ply, .pcd, .npy, .npz, .txt, .xyz, .pts, .csv, .las, .laz)", path)
+    return files
+
+
 def info(
-    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ).", show_default=False)],
+    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ), folders of them, or globs.", show_default=False)],
     fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las) instead of by suffix.")] = None,
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME (NAME may be a column number for NPY/TXT).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object per file on stdout instead of a table.")] = False,
 ) -> None:
     """Describe point-cloud files: points, coordinate precision, extent, colours, labels and fields.
 
-    A file that cannot be read is reported and skipped; the others are still described.
+    A folder stands for the point-cloud files in it (icm3d's own outputs included). A file
+    that cannot be read is reported and skipped; the others are still described.
     """
-    rows, failures, last_code = [], 0, 0
+    rows, failures, last_code, files = [], 0, 0, 0
     for path in inputs:
         try:
             with report_errors():
-                rows.append(describe(path, fmt, fields))
+                paths = _files_of(path)
         except typer.Exit as e:
-            failures, last_code = failures + 1, e.exit_code
+            failures, last_code, files = failures + 1, e.exit_code, files + 1
+            continue
+        for file in paths:
+            files += 1
+            try:
+                with report_errors():
+                    rows.append(describe(file, fmt, fields))
+            except typer.Exit as e:
+                failures, last_code = failures + 1, e.exit_code
     if as_json:
         for row in rows:
             stdout.print(json.dumps(row), markup=False)
@@ -75,7 +95,7 @@ def info(
         stdout.print(table)
     if failures:
         if rows:
-            error_line(f"{failures} of {len(inputs)} files could not be read")
+            error_line(f"{failures} of {files} files could not be read")
             raise typer.Exit(1)
         raise typer.Exit(last_code)
 

@@ -64,13 +64,13 @@ def is_point_cloud(path: Path) -> bool:
 def read_scan(path: str | Path, fmt: str | None = None, fields: FieldMap | str | None = None) -> Scan:
     """Read one point cloud. Raises :class:`InputError` (exit 3) for anything unreadable."""
     path = Path(path)
-    fmt = format_of(path, fmt)
-    if isinstance(fields, str) or fields is None:
-        fields = FieldMap.parse(fields)
-    if not path.exists():
+    if not path.exists():  # before the suffix: a missing file is missing, whatever its name
         raise InputError("no such file", path)
     if path.is_dir():
         raise InputError("is a folder, not a point-cloud file", path)
+    fmt = format_of(path, fmt)
+    if isinstance(fields, str) or fields is None:
+        fields = FieldMap.parse(fields)
     if path.stat().st_size == 0:
         raise InputError("the file is empty", path)
     try:

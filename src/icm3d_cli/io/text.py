@@ -10,6 +10,8 @@ float64: text carries any precision.
 
 from __future__ import annotations
 
+import warnings
+
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +53,9 @@ def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
         names = [t.strip().strip('"') for t in tokens]
         skip = 1
     try:
-        table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None)
+        with warnings.catch_warnings():  # "input contained no data": reported below as our own error
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None)
     except ValueError as e:
         reason = str(e).split("; use `usecols`")[0]  # NumPy's advice names its own API
         raise InputError(f"malformed text cloud ({reason})", path) from e

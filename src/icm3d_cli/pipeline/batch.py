@@ -18,10 +18,11 @@ def is_own_output(path: Path) -> bool:
     return OUTPUT_MARKER in path.name
 
 
-def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False) -> list[Path]:
+def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False, include_outputs: bool = False) -> list[Path]:
     """Files as given (any suffix: the reader judges them), folders expanded to the point-cloud
-    files they hold (sorted; subfolders with ``recursive``; icm3d outputs, hidden files and
-    ``classes.txt`` skipped), globs expanded. A name that matches nothing raises :class:`InputError`."""
+    files they hold (sorted; subfolders with ``recursive``; hidden files, ``classes.txt`` and,
+    unless ``include_outputs``, icm3d outputs skipped), globs expanded. A name that matches
+    nothing raises :class:`InputError`."""
     found: list[Path] = []
     for item in inputs:
         text = str(item)
@@ -37,7 +38,8 @@ def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False) -> list
                 pattern = "**/*" if recursive else "*"
                 found.extend(
                     p for p in sorted(path.glob(pattern))
-                    if p.is_file() and is_point_cloud(p) and not is_own_output(p) and not p.name.startswith(".")
+                    if p.is_file() and is_point_cloud(p) and (include_outputs or not is_own_output(p))
+                    and not p.name.startswith(".")
                     and p.name != CLASS_LIST_NAME
                 )
             else:

@@ -14,9 +14,10 @@ score 0). ``min_points`` counts thinned points (voxels), as the network saw them
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,6 +35,9 @@ Progress = Callable[[int, int], None]
 
 MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) is a unit mistake
 UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
+
+
+_INTEGER_OPTIONS = ("min_points", "batch_size", "seed")
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,32 @@ class SegmentOptions:
     seed: int = 0
     scale: float = 1.0
 
+    @classmethod
+    def from_options(cls, **options: Any) -> SegmentOptions:
+        """The options of a keyword call (the Python API): an unknown name is a :class:`UsageError`
+        naming the known ones, not a ``TypeError``."""
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise UsageError(f"unknown segment option {unknown[0]!r}; the options are: {', '.join(known)}")
+        return cls(**options)
+
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None and f.default is None:
+                continue
+            if f.name == "pad_blocks":
+                ok = isinstance(value, (bool, np.bool_))
+            elif f.name in _INTEGER_OPTIONS:
+                ok = isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+            else:
+                ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+            if not ok:
+                kind = "true or false" if f.name == "pad_blocks" else "a whole number" if f.name in _INTEGER_OPTIONS else "a number"
+                raise UsageError(f"{f.name} must be {kind}, got {value!r}")
+            plain = bool if f.name == "pad_blocks" else int if f.name in _INTEGER_OPTIONS else float
+            object.__setattr__(self, f.name, plain(value))  # NumPy scalars -> JSON-ready Python numbers
         for name in ("block_size", "stride", "voxel_size"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > (0 if name != "voxel_size" else -1e-12)):
