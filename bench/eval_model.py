@@ -33,6 +33,8 @@ def main() -> None:
     parser.add_argument("--voxel-size", type=float, default=None, help="segment's --voxel-size (default: the model's)")
     parser.add_argument("--pad-blocks", action=argparse.BooleanOptionalAction, default=None,
                         help="run every sample at the model's full points per block (default: segment's)")
+    parser.add_argument("--drop-colour", action="store_true",
+                        help="segment every scan without its colours (the model sees its no-colour value)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
@@ -41,7 +43,8 @@ def main() -> None:
                             MAPS.get(args.map) if args.map else None,
                             progress=lambda k, n, name: print(f"[{k}/{n}] {name}", flush=True),
                             options=SegmentOptions(voxel_size=args.voxel_size,
-                                                   **({} if args.pad_blocks is None else {"pad_blocks": args.pad_blocks})))
+                                                   **({} if args.pad_blocks is None else {"pad_blocks": args.pad_blocks})),
+                            drop_colour=args.drop_colour)
     result["data"]["map"] = args.map
     ag, sc, s3 = result["class_agnostic"], result["scannet"], result["s3dis"]
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from icm3d_cli.errors import InputError, UsageError
@@ -157,14 +158,16 @@ def class_lut(model_classes: list[str], target: list[str], mapping: dict | None 
 
 
 def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9000, rooms: list[str] | None = None,
-                   mapping: dict | None = None, progress=None, options=None, workers=None) -> dict:
+                   mapping: dict | None = None, progress=None, options=None, workers=None,
+                   drop_colour: bool = False) -> dict:
     """Segment every scan of a dataset with ``model`` and score it (the evaluate output, plus
     ``model`` and ``data`` entries). ``split``: all scans, or the train/val side of the default
     room split (``data.val_fraction`` 0.15, seed 0, as ``icm3d train`` makes it without --val).
     The dataset's stuff classes (wall, floor, ...) are excluded from the instance metrics.
     ``options``: the :class:`~icm3d_cli.pipeline.segment.SegmentOptions` to segment with (default:
     the model's own settings); ``workers``: :class:`~.block_workers.BlockWorkers` sharing each
-    scan's blocks (same result)."""
+    scan's blocks (same result); ``drop_colour``: segment each scan as if it had no colours (how
+    much a model leans on them)."""
     from icm3d_cli.config import DataConfig, RunConfig
     from icm3d_cli.data.datasets import open_dataset, split_by_room
     from icm3d_cli.metrics import EvalScan, evaluate
@@ -184,6 +187,8 @@ def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9
     evals, names = [], []
     for k, ref in enumerate(scenes):
         scan = ref.load()
+        if drop_colour:
+            scan = replace(scan, rgb=None)
         seg, _ = segment_scan(scan, model, options or SegmentOptions(), workers=workers)
         evals.append(EvalScan(scan.instance, scan.semantic, seg.instance, lut[seg.semantic], seg.score, name=ref.name))
         names.append(ref.name)
@@ -192,5 +197,6 @@ def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9
     exclude = [c for c in target if c in data.stuff]
     result = evaluate(evals, target, exclude)
     result["model"] = {"name": model.name, "sha256": model.sha256}
-    result["data"] = {"spec": spec, "split": split, "synthetic_seed": synthetic_seed, "scans": names, "excluded": exclude}
+    result["data"] = {"spec": spec, "split": split, "synthetic_seed": synthetic_seed, "scans": names, "excluded": exclude,
+                      "colours_dropped": drop_colour}
     return result
