@@ -31,8 +31,9 @@ class ClassicalSettings:
 
 def remove_planes(xyz: np.ndarray, settings: ClassicalSettings) -> np.ndarray:
     """Boolean mask (N,) of the points on the large planes RANSAC finds one after another."""
-    import open3d as o3d
+    from icm3d_cli.open3d_import import import_open3d
 
+    o3d = import_open3d()
     o3d.utility.random.seed(settings.seed)
     on_plane = np.zeros(len(xyz), dtype=bool)
     need = max(int(settings.plane_min_fraction * len(xyz)), 3)
@@ -50,7 +51,9 @@ def remove_planes(xyz: np.ndarray, settings: ClassicalSettings) -> np.ndarray:
 
 def dbscan(xyz: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """Open3D's DBSCAN labels (N,): 0.. per cluster, -1 noise."""
-    import open3d as o3d
+    from icm3d_cli.open3d_import import import_open3d
+
+    o3d = import_open3d()
 
     if len(xyz) == 0:
         return np.zeros(0, np.int64)

@@ -42,7 +42,9 @@ class RayCaster:
     """The meshes of one scene in an Embree BVH; geometry id ``i`` is ``meshes[i]``."""
 
     def __init__(self, meshes: Sequence[Mesh]) -> None:
-        import open3d as o3d  # heavy: imported only where rays are cast
+        from icm3d_cli.open3d_import import import_open3d
+
+        o3d = import_open3d()  # heavy: imported only where rays are cast
 
         self._scene = o3d.t.geometry.RaycastingScene()
         for i, mesh in enumerate(meshes):

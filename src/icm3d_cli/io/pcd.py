@@ -18,7 +18,9 @@ NORMAL_NAMES = ("normal_x", "normal_y", "normal_z")
 
 
 def _open3d():
-    import open3d as o3d
+    from icm3d_cli.open3d_import import import_open3d
+
+    o3d = import_open3d()
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     return o3d

@@ -38,13 +38,15 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-import open3d as o3d
 import torch
 from pykdtree.kdtree import KDTree
+
+from icm3d_cli.open3d_import import import_open3d
 
 from .config import ModelConfig
 from .grid import cube_centres, cube_grid
 
+o3d = import_open3d()
 # Open3D's default verbosity prints memory statistics at exit; icm3d reports its own errors.
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 
