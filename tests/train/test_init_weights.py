@@ -88,6 +88,12 @@ def test_embed_baseline_trains_validates_and_segments(tmp_path):
     assert len(seg.instance) == 20000 and seg.instance.max() >= 1
 
 
+def _outputs_match(a, b) -> None:
+    for name in ("sem_logits", "score_logits", "proj_logits", "flat_logits"):
+        if getattr(a, name) is not None:
+            torch.testing.assert_close(getattr(b, name), getattr(a, name))
+
+
 @pytest.mark.parametrize("backbone", ["pointnet2", "pointnet"])
 def test_appended_input_features_start_out_ignored(backbone):
     """A network with three more input features, started from one without them, computes exactly
@@ -95,32 +101,67 @@ def test_appended_input_features_start_out_ignored(backbone):
     from icm3d_cli.data.blocks import BlockConfig
     from icm3d_cli.model.network import build_network
     from icm3d_cli.model.neighbours import compute_neighbourhoods
-    from icm3d_cli.pipeline.init_weights import appended_features
+    from icm3d_cli.pipeline.init_weights import FeatureChange
     from tests.model.conftest import make_block, small_pointnet, small_pointnet2
 
     make = small_pointnet2 if backbone == "pointnet2" else small_pointnet
     old_names, new_names = BlockConfig().feature_names, BlockConfig(use_grid_xyz=True).feature_names
-    assert appended_features(new_names, old_names) == 3 and appended_features(old_names, new_names) == 0
-    assert appended_features(("x", "y", "z", "r"), ("x", "y", "z", "i")) == 0
     old_cfg = make(points=512, num_cubes=8)
     new_cfg = old_cfg.replace(in_channels=12, feature_names=new_names)
     torch.manual_seed(0)
     source, target = build_network(old_cfg).eval(), build_network(new_cfg).eval()
     state, report = copy_matching(target.state_dict(), source.state_dict(), list(old_cfg.class_names),
-                                  list(old_cfg.class_names), new_inputs=3)
+                                  list(old_cfg.class_names), features=FeatureChange(new_names, old_names))
     assert not report.fresh
     target.load_state_dict(state)
     xyz, feats, _, _ = make_block(n=512, seed=1)
     nb = compute_neighbourhoods(xyz, old_cfg)
     extra = torch.randn(1, 512, 3)
     with torch.no_grad():
-        a = source(torch.from_numpy(feats)[None], nb)
-        b = target(torch.cat([torch.from_numpy(feats)[None], extra], dim=2), nb)
-    for name in ("sem_logits", "score_logits", "proj_logits", "flat_logits"):
-        if getattr(a, name) is not None:
-            torch.testing.assert_close(getattr(b, name), getattr(a, name))
+        _outputs_match(source(torch.from_numpy(feats)[None], nb),
+                       target(torch.cat([torch.from_numpy(feats)[None], extra], dim=2), nb))
     _, plain = copy_matching(target.state_dict(), source.state_dict(), list(old_cfg.class_names), list(old_cfg.class_names))
-    assert plain.fresh  # without new_inputs the grown layers start fresh
+    assert plain.fresh  # without the feature lists the grown layers start fresh
+
+
+@pytest.mark.parametrize("backbone", ["pointnet2", "pointnet"])
+def test_dropped_colours_start_out_as_the_source_on_a_scan_without_colours(backbone):
+    """A no-colour network started from a colour one computes what its source computes when the
+    colours are absent (r = g = b = NO_COLOUR); a colour network started from a no-colour one
+    computes what its source does whatever the colours; columns move by name, not position."""
+    from icm3d_cli.data.blocks import NO_COLOUR, BlockConfig
+    from icm3d_cli.model.network import build_network
+    from icm3d_cli.model.neighbours import compute_neighbourhoods
+    from icm3d_cli.pipeline.init_weights import FeatureChange
+    from tests.model.conftest import make_block, small_pointnet, small_pointnet2
+
+    make = small_pointnet2 if backbone == "pointnet2" else small_pointnet
+    colour_names = BlockConfig(use_grid_xyz=True).feature_names  # x y z r g b ..._norm ..._grid
+    plain_names = BlockConfig(use_rgb=False, use_grid_xyz=True).feature_names
+    colour_cfg = make(points=512, num_cubes=8).replace(in_channels=12, feature_names=colour_names)
+    plain_cfg = colour_cfg.replace(in_channels=9, feature_names=plain_names)
+    torch.manual_seed(0)
+    colour, plain = build_network(colour_cfg).eval(), build_network(plain_cfg).eval()
+    classes = list(colour_cfg.class_names)
+    xyz, feats, _, _ = make_block(n=512, seed=1)
+    nb = compute_neighbourhoods(xyz, colour_cfg)
+    rest = torch.cat([torch.from_numpy(feats)[None, :, :3], torch.randn(1, 512, 6)], dim=2)  # the 9 non-colour features
+    grey = torch.cat([rest[:, :, :3], torch.full((1, 512, 3), NO_COLOUR), rest[:, :, 3:]], dim=2)
+    state, report = copy_matching(plain.state_dict(), colour.state_dict(), classes, classes,
+                                  features=FeatureChange(plain_names, colour_names))
+    assert not report.fresh
+    dropped = build_network(plain_cfg).eval()
+    dropped.load_state_dict(state)
+    with torch.no_grad():
+        _outputs_match(colour(grey, nb), dropped(rest, nb))
+    state, report = copy_matching(colour.state_dict(), plain.state_dict(), classes, classes,
+                                  features=FeatureChange(colour_names, plain_names))
+    assert not report.fresh
+    added = build_network(colour_cfg).eval()
+    added.load_state_dict(state)
+    painted = torch.cat([rest[:, :, :3], torch.rand(1, 512, 3), rest[:, :, 3:]], dim=2)
+    with torch.no_grad():
+        _outputs_match(plain(rest, nb), added(painted, nb))
 
 
 @pytest.fixture(scope="module")
