@@ -204,6 +204,24 @@ def test_grid_feature_model_fine_tuned_from_a_plain_one_trains_and_segments(plai
     assert len(seg.instance) == 20000
 
 
+def test_no_colour_model_fine_tuned_from_a_colour_one_trains_and_ignores_colours(plain_run, tmp_path):
+    """``blocks.use_rgb = false`` through training (started from a colour run, every tensor
+    copied) and segment: the same labels for a scan with and without its colours."""
+    from dataclasses import replace
+
+    from icm3d_cli.data.synthetic import generate_scan
+    from icm3d_cli.pipeline.segment import segment_scan
+
+    model, logs = fine_tune(plain_run, tmp_path / "grey", "blocks.use_rgb=false")
+    assert any("fresh" not in line and "tensors copied" in line for line in logs), logs
+    assert "r" not in model.config.feature_names and not model.blocks.use_rgb
+    scan = generate_scan("indoor", seed=5, num_points=20000)
+    seg, _ = segment_scan(scan, model)
+    grey, _ = segment_scan(replace(scan, rgb=None), model)
+    np.testing.assert_array_equal(seg.instance, grey.instance)
+    np.testing.assert_array_equal(seg.semantic, grey.semantic)
+
+
 def test_block_norm_model_fine_tuned_from_a_batch_norm_one_trains_and_segments(plain_run, tmp_path):
     """``model.norm = "block"`` through training (its affine weights copied from a BatchNorm run,
     the running statistics left behind), the model folder, and segment, which must agree with
