@@ -190,7 +190,8 @@ def main() -> None:
     r = args.repeat
 
     print(f"# bench_block: {args.points} points per block, torch {torch.__version__}, {args.threads} threads, "
-          f"malloc: {'freed memory kept (as icm3d)' if tuned else 'glibc defaults'}")
+          f"malloc: {'freed memory kept (as icm3d)' if tuned else 'glibc defaults'}, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
     print(f"# {load()}")
     xyz, feats_np, instance, semantic = synthetic_block(args.points)
     configs = {p: ModelConfig(paradigm=p, points_per_block=args.points) for p in ("project", "flatten")}
