@@ -124,6 +124,33 @@ def test_pair_files_duplicate_key(tmp_path):
         pair_files([tmp_path / "pred"], [tmp_path / "gt"])
 
 
+def test_drop_colour_reaches_the_model_evaluation_and_needs_it(dataset, monkeypatch):
+    from types import SimpleNamespace
+
+    import icm3d_cli.pipeline.models as models_module
+    import icm3d_cli.pipeline.segment as segment_module
+    from icm3d_cli.data.datasets import open_dataset
+    from icm3d_cli.scan import Segmentation
+
+    colours = []
+
+    def no_instances(scan, model, options, workers=None):
+        colours.append(scan.rgb)
+        n = scan.num_points
+        return Segmentation(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.float32), []), {}
+
+    classes = list(open_dataset("synthetic:indoor:1", seed=9000).class_names)
+    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu": SimpleNamespace(
+        class_names=classes, name=name, sha256="0"))
+    monkeypatch.setattr(segment_module, "segment_scan", no_instances)
+    result = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:1", "--block-workers", "0",
+                                 "--drop-colour", "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    assert colours == [None] and json.loads(result.stdout)["data"]["colours_dropped"] is True
+    alone = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--drop-colour"])
+    assert alone.exit_code == 2 and "--drop-colour goes with --model" in alone.stderr
+
+
 def test_model_and_data_go_together(dataset):
     result = runner.invoke(app, ["evaluate", "--model", "indoor-synthetic"])
     assert result.exit_code == 2 and "--model and --data" in result.stderr

@@ -62,6 +62,7 @@ def evaluate(
     split: Annotated[str, typer.Option("--split", help="With --data: all scans, or the train/val side of the default room split.")] = "all",
     synthetic_seed: Annotated[int, typer.Option("--synthetic-seed", help="With synthetic --data: which generated scans (training uses 0 and 1).")] = 9000,
     block_workers: Annotated[int | None, typer.Option("--block-workers", help="With --model: helper processes sharing each scan's blocks, as in segment (default: 1 on a CPU with 2+ cores).", show_default=False)] = None,
+    drop_colour: Annotated[bool, typer.Option("--drop-colour", help="With --model: segment every scan as if it had no colours (how much the model leans on them).")] = False,
 ) -> None:
     """Score predicted instances against ground truth, as the benchmarks compute it.
 
@@ -92,13 +93,16 @@ def evaluate(
             workers = helpers.start_for_command(loaded, count, settings.threads or INFERENCE_THREADS)
             try:
                 result = evaluate_model(loaded, data, split, synthetic_seed,
-                                        progress=lambda k, n, name: info(f"[{k}/{n}] {name}"), workers=workers)
+                                        progress=lambda k, n, name: info(f"[{k}/{n}] {name}"), workers=workers,
+                                        drop_colour=drop_colour)
             finally:
                 if workers is not None:
                     workers.close()
             _output(result, json_out, overwrite)
             return
 
+        if drop_colour:
+            raise UsageError("--drop-colour goes with --model and --data (it changes what the model sees)")
         if not predictions or not gt:
             raise UsageError("give prediction files and --gt ground-truth files")
         if json_out is not None and str(json_out) != "-":
