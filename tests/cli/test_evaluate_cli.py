@@ -125,24 +125,13 @@ def test_pair_files_duplicate_key(tmp_path):
 
 
 def test_drop_colour_reaches_the_model_evaluation_and_needs_it(dataset, monkeypatch):
-    from types import SimpleNamespace
-
     import icm3d_cli.pipeline.models as models_module
     import icm3d_cli.pipeline.segment as segment_module
-    from icm3d_cli.data.datasets import open_dataset
-    from icm3d_cli.scan import Segmentation
+    from tests.pipeline.test_evaluate_model import no_instances, synthetic_model_stand_in
 
-    colours = []
-
-    def no_instances(scan, model, options, workers=None):
-        colours.append(scan.rgb)
-        n = scan.num_points
-        return Segmentation(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.float32), []), {}
-
-    classes = list(open_dataset("synthetic:indoor:1", seed=9000).class_names)
-    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu": SimpleNamespace(
-        class_names=classes, name=name, sha256="0"))
-    monkeypatch.setattr(segment_module, "segment_scan", no_instances)
+    colours: list = []
+    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu": synthetic_model_stand_in(name))
+    monkeypatch.setattr(segment_module, "segment_scan", no_instances(colours))
     result = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:1", "--block-workers", "0",
                                  "--drop-colour", "--json", "-"])
     assert result.exit_code == 0, result.stderr
