@@ -191,6 +191,37 @@ def test_sampler_thins_columns_to_the_drawn_voxel():
         AugmentConfig(voxel=(0.08, 0.03))
 
 
+def test_colour_field_replaces_a_blocks_colours_with_a_smooth_field_unrelated_to_objects():
+    """``colour_field=1``: every block's rgb features are the random field (smooth: near points
+    get near colours; the same seed gives the same field); ``0`` draws nothing, so existing runs
+    sample exactly the blocks they did; scans without colours keep the no-colour value."""
+    from dataclasses import replace
+
+    from icm3d_cli.data.blocks import NO_COLOUR, random_colour_field
+
+    scan = _room(20_000)
+    config = BlockConfig(num_points=1024)
+    field = BlockSampler(scan, config, replace(NO_AUGMENT, colour_field=1.0))
+    b = field.sample(np.random.default_rng(5))
+    rgb = b.features[:, 3:6]
+    assert rgb.min() >= 0 and rgb.max() <= 1
+    own = scan.rgb[b.indices].astype(np.float32) / 255
+    assert np.abs(rgb - own).mean() > 0.1  # not the scan's colours
+    pts = scan.local_xyz()[b.indices].astype(np.float64)
+    near = np.linalg.norm(pts[:, None] - pts[None], axis=-1) < 0.02
+    i, j = np.nonzero(np.triu(near, 1))
+    assert np.abs(rgb[i] - rgb[j]).max() < 0.25  # smooth: a 2 cm step changes a channel by < 2 pi 0.02 / 0.3 / 2
+    np.testing.assert_array_equal(field.sample(np.random.default_rng(5)).features, b.features)
+    g = np.random.default_rng(1)
+    np.testing.assert_allclose(random_colour_field(pts, g)[:1], random_colour_field(pts[:1], np.random.default_rng(1)))
+    off, on = BlockSampler(scan, config, NO_AUGMENT), BlockSampler(scan, config, replace(NO_AUGMENT, colour_field=0.0))
+    np.testing.assert_array_equal(off.sample(np.random.default_rng(2)).features, on.sample(np.random.default_rng(2)).features)
+    grey = BlockSampler(_room(5_000, rgb=False), config, replace(NO_AUGMENT, colour_field=1.0)).sample(np.random.default_rng(0))
+    assert np.all(grey.features[:, 3:6] == NO_COLOUR)
+    with pytest.raises(ValueError, match="colour_field"):
+        AugmentConfig(colour_field=1.5)
+
+
 def test_grid_coordinates_are_the_frame_the_cube_grid_divides():
     """``x_grid``: each block's own bounds mapped to [-1, 1]; quantised to ``Ns`` steps it gives the
     cube index of ``model.grid`` (checked against a naive float64 reference)."""

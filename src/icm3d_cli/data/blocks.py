@@ -105,7 +105,10 @@ class AugmentConfig:
     which each training column is thinned first (one random point per cube; ``(0, 0)``: off), so
     the network also learns from columns as sparse as the ones inference sees after its own
     thinning (``BlockConfig.voxel_size``) or in sparse scans, instead of only from full dense
-    4096-point columns."""
+    4096-point columns. ``colour_field``: the probability that a block of a coloured scan gets
+    the colours of :func:`random_colour_field` instead of its own, so that colour cannot always
+    tell its objects apart (synthetic rooms paint each object in one colour, a shortcut a model
+    otherwise learns instead of shapes); 0 draws nothing from the generator."""
 
     rotate_z: bool = True
     flip: bool = True
@@ -113,10 +116,13 @@ class AugmentConfig:
     colour_jitter: float = 0.05
     dropout: float = 0.2
     voxel: tuple[float, float] = (0.0, 0.0)
+    colour_field: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.voxel) != 2 or not 0 <= self.voxel[0] <= self.voxel[1]:
             raise ValueError(f"voxel must be a range [low, high] with 0 <= low <= high, got {list(self.voxel)}")
+        if not 0 <= self.colour_field <= 1:
+            raise ValueError(f"colour_field must be a probability in [0, 1], got {self.colour_field}")
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -127,6 +133,17 @@ class AugmentConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, object]) -> "AugmentConfig":
         return _from_dict(cls, data)  # type: ignore[return-value]
+
+
+def random_colour_field(xyz: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Colours ``(N, 3)`` in [0, 1] that vary smoothly over space and know nothing of objects:
+    channel ``c`` is ``0.5 + 0.5 sin(xyz . w_c + phase_c)`` with a random direction, a period of
+    0.3-1.5 m and a random phase, so colour edges cross objects and neighbours share colours."""
+    direction = rng.normal(size=(3, 3))
+    direction /= np.linalg.norm(direction, axis=0, keepdims=True)
+    w = direction * (2 * np.pi / rng.uniform(0.3, 1.5, 3))
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    return (0.5 + 0.5 * np.sin(np.asarray(xyz, np.float64) @ w + phase)).astype(np.float32)
 
 
 NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0, voxel=(0.0, 0.0))
@@ -383,6 +400,8 @@ class BlockSampler:
         rgb = None
         if self.config.use_rgb and self.prep.rgb is not None and aug.colour_jitter > 0:
             rgb = np.clip(self.prep.rgb[idx] + rng.normal(0, aug.colour_jitter, (n_pts, 3)), 0, 1)
+        if self.config.use_rgb and self.prep.rgb is not None and aug.colour_field > 0 and rng.random() < aug.colour_field:
+            rgb = random_colour_field(self.prep.xyz[idx], rng)
         features = block_features(self.prep, idx, local, centre + local, self.config, rgb)
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Block(idx, local.astype(np.float32), features, centre, num_valid, pick(self.prep.semantic), pick(self.prep.instance))
