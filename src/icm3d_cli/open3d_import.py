@@ -34,8 +34,11 @@ def _load_real() -> types.ModuleType:
     sys.modules[PLOTLY_MODULE] = module
     try:
         spec.loader.exec_module(module)
-    except BaseException:
-        sys.modules[PLOTLY_MODULE] = current if current is not None else module
+    except BaseException:  # leave the stand-in (or nothing), never a half-run module
+        if current is not None:
+            sys.modules[PLOTLY_MODULE] = current
+        else:
+            sys.modules.pop(PLOTLY_MODULE, None)
         raise
     return module
 
