@@ -232,6 +232,7 @@ def test_synthetic_spec_settings_reach_the_generator():
         ("synthetic:indoor:4:furniture_per_m2=-1", "must be positive"),
         ("synthetic:tabletop:4:furniture_per_m2=1", "unknown synthetic tabletop setting"),
         ("synthetic:indoor:4:num_points=0", "must be positive"),
+        ("synthetic:indoor:4:matched_colours=1.5", "probability"),
         ("scannet:/no/such/folder", "no such folder"),
         ("folder:", "KIND:ARGUMENT"),
     ],

@@ -226,3 +226,30 @@ def test_room_themes_hold_their_signature_pieces():
     for name, theme in THEMES.items():
         scene = render("indoor", seed=1, index=0, sensor_config=SensorConfig(num_points=500), theme=name).scene
         assert set(theme.required) <= {o.cls for o in scene.objects}, name
+
+
+def test_matched_colours_share_a_colour_per_palette_and_zero_changes_nothing():
+    from icm3d_cli.data.rooms import MATERIAL, RoomColours
+
+    plain = render("indoor", seed=5, index=2, sensor_config=EXACT)
+    zero = render("indoor", seed=5, index=2, sensor_config=EXACT, matched_colours=0.0)
+    for name in ("xyz", "rgb", "instance"):
+        np.testing.assert_array_equal(getattr(plain.scan, name), getattr(zero.scan, name))
+
+    # every palette matched: all objects of one material within a few units of one colour
+    rooms = [render("indoor", seed=5, index=i, sensor_config=EXACT, matched_colours=1.0).scene for i in range(3)]
+    spreads = []
+    for scene in rooms:
+        by_material: dict[str, list[np.ndarray]] = {}
+        for o in scene.objects:
+            if o.cls in MATERIAL:
+                by_material.setdefault(MATERIAL[o.cls], []).append(o.colour)
+        spreads += [np.ptp(np.stack(c), axis=0).max() for c in by_material.values() if len(c) > 1]
+    assert spreads and max(spreads) < 40  # noise sd 4 per object; per-object jitter is sd 18
+
+    # per-object colours (the default) do differ within a material
+    rng = np.random.default_rng(0)
+    own = RoomColours(rng)
+    assert np.ptp(np.stack([own("wood") for _ in range(8)]), axis=0).max() > 40
+    with pytest.raises(ValueError, match="matched_colours"):
+        RoomColours(rng, 1.5)

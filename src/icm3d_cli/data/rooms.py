@@ -45,6 +45,39 @@ MATERIAL = {
 }
 
 
+class RoomColours:
+    """The colours of one room's objects, by palette name (``PALETTES``).
+
+    Each object gets a colour of its palette, jittered on its own, so that two chairs of one
+    room differ slightly. With probability ``matched`` per palette (drawn once per room, when the
+    palette is first used) the room has a matched set instead: one jittered colour for that
+    palette, and every later object of it that colour with a little noise (sd 4, as the walls).
+    Real rooms often look like that (a table and its chairs in one wood, identical chairs in a
+    row), so colour alone cannot tell those objects apart. ``matched = 0`` draws exactly what
+    per-object colours always drew, so existing datasets are unchanged.
+    """
+
+    def __init__(self, rng: np.random.Generator, matched: float = 0.0) -> None:
+        if not 0.0 <= matched <= 1.0:
+            raise ValueError(f"matched_colours must be in [0, 1], got {matched}")
+        self.rng = rng
+        self.matched = matched
+        self.sets: dict[str, np.ndarray | None] = {}
+
+    def __call__(self, key: str) -> np.ndarray:
+        if self.matched == 0.0:
+            return jitter_colour(self.rng, PALETTES[key])
+        if key not in self.sets:
+            matched = bool(self.rng.random() < self.matched)
+            colour = jitter_colour(self.rng, PALETTES[key])
+            self.sets[key] = colour if matched else None
+            return colour
+        shared = self.sets[key]
+        if shared is None:
+            return jitter_colour(self.rng, PALETTES[key])
+        return np.clip(shared + self.rng.normal(0.0, 4.0, 3), 10, 245)
+
+
 @dataclass(frozen=True)
 class Theme:
     """A kind of room: how likely it is, what it must hold, the relative frequency of the rest."""
@@ -362,10 +395,12 @@ def indoor_scene(
     furniture_per_m2: float = 0.45,
     curtain_probability: float = 0.35,
     theme: str | None = None,
+    matched_colours: float = 0.0,
 ) -> SyntheticScene:
     """A random furnished room (see the module docstring for the frame and the labelling).
     ``theme`` (office, living, bedroom, kitchen, bathroom) is drawn by THEMES' probabilities
-    unless given."""
+    unless given. ``matched_colours``: see :class:`RoomColours` (0, the default, gives every
+    object a colour of its own)."""
     names = list(THEMES)
     if theme is None:
         theme = names[int(rng.choice(len(names), p=np.array([THEMES[n].probability for n in names])))]
@@ -373,7 +408,7 @@ def indoor_scene(
     size = kind.size or room_size
     room = Room(float(rng.uniform(*size)), float(rng.uniform(*size)), float(rng.uniform(*room_height)))
     w, d, h = room.width, room.depth, room.height
-    colour = lambda key: jitter_colour(rng, PALETTES[key])  # noqa: E731
+    colour = RoomColours(rng, matched_colours)
     objects = [SceneObject("floor", box_between((-WALL_T, -WALL_T, -0.05), (w + WALL_T, d + WALL_T, 0.0)), colour("floor"))]
     openings = plan_openings(rng, room)
     wall_colour = colour("wall")
