@@ -260,3 +260,29 @@ def test_grid_features_in_training_and_inference_blocks():
     _, trimmed = tiling.batch(0, 1, distinct)
     np.testing.assert_array_equal(trimmed[0], feats[0, :distinct])
     np.testing.assert_array_equal(feats[0, :, 9:], grid_coordinates(xyz[0]))
+
+
+def test_brightness_and_white_balance_scale_a_blocks_colours_by_one_gain_per_channel():
+    """Every point of a block gets the same per-channel gain, within the configured ranges; the
+    defaults draw nothing (existing runs sample the same blocks); bad ranges are refused."""
+    from dataclasses import replace
+
+    scan = _room(20_000)
+    config = BlockConfig(num_points=1024)
+    dim = BlockSampler(scan, config, replace(NO_AUGMENT, brightness=(0.5, 0.6), white_balance=0.1))
+    for seed in range(4):
+        b = dim.sample(np.random.default_rng(seed))
+        own = scan.rgb[b.indices].astype(np.float32) / 255
+        bright = own.min(axis=1) > 0.05
+        gain = b.features[bright, 3:6] / own[bright]
+        np.testing.assert_allclose(gain, np.broadcast_to(gain[0], gain.shape), rtol=1e-4)  # one gain per channel
+        assert np.all(gain[0] >= 0.5 * 0.9 - 1e-6) and np.all(gain[0] <= 0.6 * 1.1 + 1e-6)
+    off = BlockSampler(scan, config, NO_AUGMENT)
+    same = BlockSampler(scan, config, replace(NO_AUGMENT, brightness=(1.0, 1.0), white_balance=0.0))
+    np.testing.assert_array_equal(off.sample(np.random.default_rng(2)).features, same.sample(np.random.default_rng(2)).features)
+    aug = AugmentConfig(brightness=(0.5, 1.1), white_balance=0.1)
+    assert AugmentConfig.from_dict(aug.to_dict()) == aug
+    with pytest.raises(ValueError, match="brightness"):
+        AugmentConfig(brightness=(1.1, 0.5))
+    with pytest.raises(ValueError, match="white_balance"):
+        AugmentConfig(white_balance=1.0)

@@ -108,7 +108,11 @@ class AugmentConfig:
     4096-point columns. ``colour_field``: the probability that a block of a coloured scan gets
     the colours of :func:`random_colour_field` instead of its own, so that colour cannot always
     tell its objects apart (synthetic rooms paint each object in one colour, a shortcut a model
-    otherwise learns instead of shapes); 0 draws nothing from the generator."""
+    otherwise learns instead of shapes); 0 draws nothing from the generator. ``brightness``:
+    range of one gain on all of a block's colours, and ``white_balance``: per-channel gains drawn
+    from ``[1 - w, 1 + w]`` on top (real scans are darker and tinted unlike the synthetic rooms'
+    even lighting: ScanNet's walls average about 0.55 of full scale, the synthetic ones 0.8); the
+    defaults (``(1, 1)`` and 0) draw nothing."""
 
     rotate_z: bool = True
     flip: bool = True
@@ -117,8 +121,14 @@ class AugmentConfig:
     dropout: float = 0.2
     voxel: tuple[float, float] = (0.0, 0.0)
     colour_field: float = 0.0
+    brightness: tuple[float, float] = (1.0, 1.0)
+    white_balance: float = 0.0
 
     def __post_init__(self) -> None:
+        if len(self.brightness) != 2 or not 0 < self.brightness[0] <= self.brightness[1]:
+            raise ValueError(f"brightness must be a range [low, high] with 0 < low <= high, got {list(self.brightness)}")
+        if not 0 <= self.white_balance < 1:
+            raise ValueError(f"white_balance must be in [0, 1), got {self.white_balance}")
         if len(self.voxel) != 2 or not 0 <= self.voxel[0] <= self.voxel[1]:
             raise ValueError(f"voxel must be a range [low, high] with 0 <= low <= high, got {list(self.voxel)}")
         if not 0 <= self.colour_field <= 1:
@@ -128,7 +138,13 @@ class AugmentConfig:
         d = asdict(self)
         d["scale"] = list(self.scale)
         d["voxel"] = list(self.voxel)
+        d["brightness"] = list(self.brightness)
         return d
+
+    @property
+    def recolours(self) -> bool:
+        """Whether blocks get a brightness / white-balance gain."""
+        return tuple(self.brightness) != (1.0, 1.0) or self.white_balance > 0
 
     @classmethod
     def from_dict(cls, data: Mapping[str, object]) -> "AugmentConfig":
@@ -400,6 +416,9 @@ class BlockSampler:
         rgb = None
         if self.config.use_rgb and self.prep.rgb is not None and aug.colour_jitter > 0:
             rgb = np.clip(self.prep.rgb[idx] + rng.normal(0, aug.colour_jitter, (n_pts, 3)), 0, 1)
+        if self.config.use_rgb and self.prep.rgb is not None and aug.recolours:
+            gain = rng.uniform(*aug.brightness) * rng.uniform(1 - aug.white_balance, 1 + aug.white_balance, 3)
+            rgb = np.clip((self.prep.rgb[idx] if rgb is None else rgb) * gain, 0, 1).astype(np.float32)
         if self.config.use_rgb and self.prep.rgb is not None and aug.colour_field > 0 and rng.random() < aug.colour_field:
             rgb = random_colour_field(self.prep.xyz[idx], rng)
         features = block_features(self.prep, idx, local, centre + local, self.config, rgb)
