@@ -217,6 +217,8 @@ def test_synthetic_spec_settings_reach_the_generator():
 
     assert all(ref.load().num_points == 20000 for ref in crowded.scenes[:1])
     assert objects(crowded) > objects(sparse)
+    matched = open_dataset("synthetic:indoor:1:matched_colours=1,num_points=20000").scenes[0].load()
+    np.testing.assert_array_equal(matched.rgb, generate_scan("indoor", 0, 0, num_points=20000, matched_colours=1.0).rgb)
 
 
 @pytest.mark.parametrize(
