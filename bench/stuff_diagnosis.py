@@ -15,7 +15,7 @@ Segments every scan as ``segment`` does and prints:
 
 A large gain from the oracle rows says that the instances swallow walls and floors (or clutter)
 rather than split objects wrongly. ``--rgb-gain`` multiplies the scans' colours first (real scans
-are darker than the synthetic rooms).
+are darker than the synthetic rooms); ``--merge-overlap`` sets segment's block-merging threshold.
 """
 
 from __future__ import annotations
@@ -46,6 +46,8 @@ def main() -> None:
     parser.add_argument("--rooms", default="", help="comma-separated room names or prefixes to keep")
     parser.add_argument("--map", choices=sorted(MAPS), default=None)
     parser.add_argument("--rgb-gain", type=float, default=1.0, help="multiply the scans' colours by this first")
+    parser.add_argument("--merge-overlap", type=float, default=SegmentOptions().merge_overlap,
+                        help="segment's block-merging adoption threshold")
     args = parser.parse_args()
 
     model = open_model(args.model)
@@ -64,7 +66,7 @@ def main() -> None:
         scan = ref.load()
         if scan.rgb is not None and args.rgb_gain != 1.0:
             scan = replace(scan, rgb=np.clip(scan.rgb.astype(np.float32) * args.rgb_gain, 0, 255).astype(np.uint8))
-        seg, _ = segment_scan(scan, model, SegmentOptions())
+        seg, _ = segment_scan(scan, model, SegmentOptions(merge_overlap=args.merge_overlap))
         print(f"{ref.name}: {len(seg.instances)} instances", flush=True)
         gt_stuff = np.isin(scan.semantic, stuff_ids)
         for i in stuff_ids:
@@ -80,7 +82,7 @@ def main() -> None:
             pred = seg.instance if drop is None else np.where(drop, 0, seg.instance)
             variants[name].append(EvalScan(scan.instance, scan.semantic, pred, lut[seg.semantic], seg.score, name=ref.name))
 
-    print(f"\n# {args.model} on {args.data} {args.rooms} (colours x {args.rgb_gain})")
+    print(f"\n# {args.model} on {args.data} {args.rooms} (colours x {args.rgb_gain}, merge overlap {args.merge_overlap})")
     for c, parts in called.items():
         names = np.concatenate(parts)
         if len(names) == 0:
