@@ -23,13 +23,18 @@ from icm3d_cli.pipeline.segment import SegmentOptions
 MAPS = {"scannet20": INDOOR_TO_SCANNET20, "s3dis": INDOOR_TO_S3DIS}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_model_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--model --data --synthetic-seed --rooms --map``, shared with the other whole-scan benches."""
     parser.add_argument("--model", required=True)
     parser.add_argument("--data", required=True)
     parser.add_argument("--synthetic-seed", type=int, default=9000)
     parser.add_argument("--rooms", default="", help="comma-separated room names or prefixes to keep")
     parser.add_argument("--map", choices=sorted(MAPS), default=None)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_model_data_arguments(parser)
     parser.add_argument("--voxel-size", type=float, default=None, help="segment's --voxel-size (default: the model's)")
     parser.add_argument("--pad-blocks", action=argparse.BooleanOptionalAction, default=None,
                         help="run every sample at the model's full points per block (default: segment's)")

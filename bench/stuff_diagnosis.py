@@ -21,30 +21,29 @@ are darker than the synthetic rooms); ``--merge-overlap`` sets segment's block-m
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from icm3d_cli.data.classes import INDOOR_TO_S3DIS, INDOOR_TO_SCANNET20
-from icm3d_cli.data.datasets import open_dataset
-from icm3d_cli.metrics.evaluate import evaluate
-from icm3d_cli.metrics.inputs import EvalScan
-from icm3d_cli.pipeline.evaluate import class_lut
-from icm3d_cli.pipeline.models import open_model
-from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_model import MAPS, add_model_data_arguments  # noqa: E402
 
-MAPS = {"scannet20": INDOOR_TO_SCANNET20, "s3dis": INDOOR_TO_S3DIS}
+from icm3d_cli.data.datasets import open_dataset  # noqa: E402
+from icm3d_cli.metrics.evaluate import evaluate  # noqa: E402
+from icm3d_cli.metrics.inputs import EvalScan  # noqa: E402
+from icm3d_cli.pipeline.evaluate import class_lut  # noqa: E402
+from icm3d_cli.pipeline.models import open_model  # noqa: E402
+from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan  # noqa: E402
+
 MODEL_STUFF = ("wall", "floor", "ceiling")
 VARIANTS = ("as predicted", "GT stuff out (oracle)", "GT stuff + unlabelled out (oracle)", "predicted stuff out")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", required=True)
-    parser.add_argument("--data", required=True)
-    parser.add_argument("--synthetic-seed", type=int, default=9000)
-    parser.add_argument("--rooms", default="", help="comma-separated room names or prefixes to keep")
-    parser.add_argument("--map", choices=sorted(MAPS), default=None)
+    add_model_data_arguments(parser)
     parser.add_argument("--rgb-gain", type=float, default=1.0, help="multiply the scans' colours by this first")
     parser.add_argument("--merge-overlap", type=float, default=SegmentOptions().merge_overlap,
                         help="segment's block-merging adoption threshold")
