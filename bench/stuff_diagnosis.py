@@ -6,7 +6,8 @@
 Segments every scan as ``segment`` does and prints:
 
 - per stuff class of the dataset (wall, floor, ...): the share of its points the model calls that
-  class, the classes it calls them most, and the share it puts into an instance;
+  class, the classes it calls them most, the share it puts into an instance, and its points' mean
+  colour (r, g, b averaged, 0-1, after ``--rgb-gain``);
 - of all points in predicted instances: the share that are ground-truth stuff, and unlabelled;
 - class-agnostic AP50 / AP25 / mCov / mPrec / mRec as ``evaluate`` computes them, for the
   predictions as they are and with oracle clean-ups of the predicted instances: ground-truth
@@ -59,6 +60,7 @@ def main() -> None:
     variants: dict[str, list[EvalScan]] = {v: [] for v in VARIANTS}
     called: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     stuff_in_instances: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
+    colours: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     in_instance, of_stuff, of_unlabelled = 0, 0, 0
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     for ref in data.scenes_in(rooms):
@@ -72,6 +74,8 @@ def main() -> None:
             m = scan.semantic == i
             called[target[i]].append(model_names[seg.semantic[m]])
             stuff_in_instances[target[i]].append(seg.instance[m] > 0)
+            if scan.rgb is not None:
+                colours[target[i]].append(scan.rgb[m].astype(np.float64) / 255)
         inst = seg.instance > 0
         in_instance += int(inst.sum())
         of_stuff += int((inst & gt_stuff).sum())
@@ -89,7 +93,8 @@ def main() -> None:
         u, n = np.unique(names, return_counts=True)
         top = ", ".join(f"{x} {k / len(names):.2f}" for k, x in sorted(zip(n, u), reverse=True)[:3])
         print(f"{c}: {len(names)} points, called {c} {np.mean(names == c):.2f} (most: {top}); "
-              f"in an instance {np.concatenate(stuff_in_instances[c]).mean():.2f}")
+              f"in an instance {np.concatenate(stuff_in_instances[c]).mean():.2f}"
+              + (f"; mean colour {np.concatenate(colours[c]).mean():.2f} of full scale" if colours[c] else ""))
     if in_instance:
         print(f"points in predicted instances: {in_instance}; ground-truth stuff {of_stuff / in_instance:.2f}, "
               f"unlabelled {of_unlabelled / in_instance:.2f}")
