@@ -111,7 +111,8 @@ class AugmentConfig:
     otherwise learns instead of shapes); 0 draws nothing from the generator. ``brightness``:
     range of one gain on all of a block's colours, and ``white_balance``: per-channel gains drawn
     from ``[1 - w, 1 + w]`` on top (real scans are darker and tinted unlike the synthetic rooms'
-    even lighting: ScanNet's walls average about 0.55 of full scale, the synthetic ones 0.8); the
+    even lighting: the ScanNet validation scans' walls average 0.37 of full scale, the synthetic
+    rooms' 0.74, as ``bench/stuff_diagnosis.py`` prints); the
     defaults (``(1, 1)`` and 0) draw nothing."""
 
     rotate_z: bool = True
