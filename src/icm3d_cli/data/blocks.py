@@ -415,12 +415,13 @@ class BlockSampler:
             local[:, :2] *= np.where(rng.random(2) < 0.5, -1.0, 1.0)
         local *= rng.uniform(*aug.scale)
         rgb = None
-        if self.config.use_rgb and self.prep.rgb is not None and aug.colour_jitter > 0:
+        coloured = self.config.use_rgb and self.prep.rgb is not None
+        if coloured and aug.colour_jitter > 0:
             rgb = np.clip(self.prep.rgb[idx] + rng.normal(0, aug.colour_jitter, (n_pts, 3)), 0, 1)
-        if self.config.use_rgb and self.prep.rgb is not None and aug.recolours:
+        if coloured and aug.recolours:
             gain = rng.uniform(*aug.brightness) * rng.uniform(1 - aug.white_balance, 1 + aug.white_balance, 3)
             rgb = np.clip((self.prep.rgb[idx] if rgb is None else rgb) * gain, 0, 1).astype(np.float32)
-        if self.config.use_rgb and self.prep.rgb is not None and aug.colour_field > 0 and rng.random() < aug.colour_field:
+        if coloured and aug.colour_field > 0 and rng.random() < aug.colour_field:
             rgb = random_colour_field(self.prep.xyz[idx], rng)
         features = block_features(self.prep, idx, local, centre + local, self.config, rgb)
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
