@@ -7,7 +7,9 @@ Segments every scan as ``segment`` does and prints:
 
 - per stuff class of the dataset (wall, floor, ...): the share of its points the model calls that
   class, the classes it calls them most, the share it puts into an instance, and its points' mean
-  colour (r, g, b averaged, 0-1, after ``--rgb-gain``);
+  colour (r, g, b averaged, 0-1, after ``--rgb-gain``) and how much the brightness varies within
+  one instance of the class (standard deviation over mean, averaged over instances of 200 points
+  or more: uneven lighting);
 - of all points in predicted instances: the share that are ground-truth stuff, and unlabelled;
 - class-agnostic AP50 / AP25 / mCov / mPrec / mRec as ``evaluate`` computes them, for the
   predictions as they are and with oracle clean-ups of the predicted instances: ground-truth
@@ -42,6 +44,18 @@ MODEL_STUFF = ("wall", "floor", "ceiling")
 VARIANTS = ("as predicted", "GT stuff out (oracle)", "GT stuff + unlabelled out (oracle)", "predicted stuff out")
 
 
+def brightness_spreads(rgb: np.ndarray, instance: np.ndarray, min_points: int = 200) -> list[float]:
+    """Per instance (id > 0) of at least ``min_points`` points: the standard deviation of its points'
+    brightness (r, g, b averaged) over its mean."""
+    lum = rgb.astype(np.float64).mean(axis=1)
+    out = []
+    for k in np.unique(instance[instance > 0]):
+        v = lum[instance == k]
+        if len(v) >= min_points and v.mean() > 0:
+            out.append(float(v.std() / v.mean()))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_model_data_arguments(parser)
@@ -61,6 +75,7 @@ def main() -> None:
     called: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     stuff_in_instances: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     colours: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
+    spreads: dict[str, list[float]] = {target[i]: [] for i in stuff_ids}
     in_instance, of_stuff, of_unlabelled = 0, 0, 0
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     for ref in data.scenes_in(rooms):
@@ -76,6 +91,7 @@ def main() -> None:
             stuff_in_instances[target[i]].append(seg.instance[m] > 0)
             if scan.rgb is not None:
                 colours[target[i]].append(scan.rgb[m].astype(np.float64) / 255)
+                spreads[target[i]] += brightness_spreads(scan.rgb[m], scan.instance[m])
         inst = seg.instance > 0
         in_instance += int(inst.sum())
         of_stuff += int((inst & gt_stuff).sum())
@@ -94,7 +110,8 @@ def main() -> None:
         top = ", ".join(f"{x} {k / len(names):.2f}" for k, x in sorted(zip(n, u), reverse=True)[:3])
         print(f"{c}: {len(names)} points, called {c} {np.mean(names == c):.2f} (most: {top}); "
               f"in an instance {np.concatenate(stuff_in_instances[c]).mean():.2f}"
-              + (f"; mean colour {np.concatenate(colours[c]).mean():.2f} of full scale" if colours[c] else ""))
+              + (f"; mean colour {np.concatenate(colours[c]).mean():.2f} of full scale" if colours[c] else "")
+              + (f", brightness spread within an instance {100 * np.mean(spreads[c]):.0f} % of its mean" if spreads[c] else ""))
     if in_instance:
         print(f"points in predicted instances: {in_instance}; ground-truth stuff {of_stuff / in_instance:.2f}, "
               f"unlabelled {of_unlabelled / in_instance:.2f}")

@@ -286,3 +286,35 @@ def test_brightness_and_white_balance_scale_a_blocks_colours_by_one_gain_per_cha
         AugmentConfig(brightness=(1.1, 0.5))
     with pytest.raises(ValueError, match="white_balance"):
         AugmentConfig(white_balance=1.0)
+
+
+def test_shading_scales_colours_by_a_smooth_positive_field_and_is_off_by_default():
+    """``shading=S``: each point's colour times one gain for its three channels, the gain smooth
+    over space (near points, near gains) and spread like ``exp(S * N(0, 1))``; 0 draws nothing;
+    out-of-range spreads are refused."""
+    from dataclasses import replace
+
+    from icm3d_cli.data.blocks import random_shading
+
+    scan = _room(20_000)
+    config = BlockConfig(num_points=1024)
+    lit = BlockSampler(scan, config, replace(NO_AUGMENT, shading=0.5))
+    b = lit.sample(np.random.default_rng(3))
+    own = scan.rgb[b.indices].astype(np.float32) / 255
+    ok = (own.min(axis=1) > 0.05) & (b.features[:, 3:6].max(axis=1) < 0.999)  # unclipped rows
+    gain = b.features[ok, 3:6] / own[ok]
+    np.testing.assert_allclose(gain, np.repeat(gain[:, :1], 3, axis=1), rtol=1e-4)  # one gain per point
+    assert gain.min() > 0 and gain[:, 0].std() > 0.05  # it varies within the block
+    pts = scan.local_xyz()[b.indices].astype(np.float64)
+    g = random_shading(pts, 0.5, np.random.default_rng(0))[:, 0]
+    near = np.linalg.norm(pts[:, None] - pts[None], axis=-1) < 0.02
+    i, j = np.nonzero(np.triu(near, 1))
+    assert np.abs(np.log(g[i]) - np.log(g[j])).max() < 0.5 * 2 * np.pi * 0.02 / 0.5 * 4 / np.sqrt(2) + 1e-6  # Lipschitz bound
+    spread = np.log(random_shading(np.random.default_rng(1).uniform(-50, 50, (20_000, 3)), 0.5, np.random.default_rng(2)))
+    assert 0.4 < spread.std() < 0.6
+    off, zero = BlockSampler(scan, config, NO_AUGMENT), BlockSampler(scan, config, replace(NO_AUGMENT, shading=0.0))
+    np.testing.assert_array_equal(off.sample(np.random.default_rng(2)).features, zero.sample(np.random.default_rng(2)).features)
+    aug = AugmentConfig(shading=0.4)
+    assert AugmentConfig.from_dict(aug.to_dict()) == aug
+    with pytest.raises(ValueError, match="shading"):
+        AugmentConfig(shading=-0.1)

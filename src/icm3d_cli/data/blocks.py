@@ -113,7 +113,11 @@ class AugmentConfig:
     from ``[1 - w, 1 + w]`` on top (real scans are darker and tinted unlike the synthetic rooms'
     even lighting: the ScanNet validation scans' walls average 0.37 of full scale, the synthetic
     rooms' 0.74, as ``bench/stuff_diagnosis.py`` prints); the
-    defaults (``(1, 1)`` and 0) draw nothing."""
+    defaults (``(1, 1)`` and 0) draw nothing. ``shading``: the spread (standard deviation of the
+    log gain) of :func:`random_shading`, a brightness that varies smoothly over a block's points,
+    for the uneven lighting and exposure of fused RGB-D scans (the brightness of a ScanNet
+    validation wall varies by 56 % of its mean within the wall, of a synthetic room's wall by 7 %,
+    as ``bench/stuff_diagnosis.py`` prints); 0 draws nothing."""
 
     rotate_z: bool = True
     flip: bool = True
@@ -124,6 +128,7 @@ class AugmentConfig:
     colour_field: float = 0.0
     brightness: tuple[float, float] = (1.0, 1.0)
     white_balance: float = 0.0
+    shading: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.brightness) != 2 or not 0 < self.brightness[0] <= self.brightness[1]:
@@ -132,6 +137,8 @@ class AugmentConfig:
             raise ValueError(f"white_balance must be in [0, 1), got {self.white_balance}")
         if len(self.voxel) != 2 or not 0 <= self.voxel[0] <= self.voxel[1]:
             raise ValueError(f"voxel must be a range [low, high] with 0 <= low <= high, got {list(self.voxel)}")
+        if not 0 <= self.shading <= 2:
+            raise ValueError(f"shading must be in [0, 2] (the spread of a log gain), got {self.shading}")
         if not 0 <= self.colour_field <= 1:
             raise ValueError(f"colour_field must be a probability in [0, 1], got {self.colour_field}")
 
@@ -161,6 +168,19 @@ def random_colour_field(xyz: np.ndarray, rng: np.random.Generator) -> np.ndarray
     w = direction * (2 * np.pi / rng.uniform(0.3, 1.5, 3))
     phase = rng.uniform(0, 2 * np.pi, 3)
     return (0.5 + 0.5 * np.sin(np.asarray(xyz, np.float64) @ w + phase)).astype(np.float32)
+
+
+def random_shading(xyz: np.ndarray, spread: float, rng: np.random.Generator, waves: int = 4) -> np.ndarray:
+    """Gains ``(N, 1)`` > 0 that vary smoothly over space: ``exp(spread * s(x))`` with ``s`` a sum of
+    ``waves`` plane waves of random direction, period 0.5-3 m and phase, scaled to unit variance,
+    so that a block's brightness drifts across and between its surfaces as it does under real
+    lighting, with no regard for where objects meet."""
+    direction = rng.normal(size=(3, waves))
+    direction /= np.linalg.norm(direction, axis=0, keepdims=True)
+    w = direction * (2 * np.pi / rng.uniform(0.5, 3.0, waves))
+    phase = rng.uniform(0, 2 * np.pi, waves)
+    field = np.sin(np.asarray(xyz, np.float64) @ w + phase).sum(axis=1) / np.sqrt(waves / 2)
+    return np.exp(spread * field)[:, None].astype(np.float32)
 
 
 NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0, voxel=(0.0, 0.0))
@@ -420,6 +440,9 @@ class BlockSampler:
             rgb = np.clip(self.prep.rgb[idx] + rng.normal(0, aug.colour_jitter, (n_pts, 3)), 0, 1)
         if coloured and aug.recolours:
             gain = rng.uniform(*aug.brightness) * rng.uniform(1 - aug.white_balance, 1 + aug.white_balance, 3)
+            rgb = np.clip((self.prep.rgb[idx] if rgb is None else rgb) * gain, 0, 1).astype(np.float32)
+        if coloured and aug.shading > 0:
+            gain = random_shading(self.prep.xyz[idx], aug.shading, rng)
             rgb = np.clip((self.prep.rgb[idx] if rgb is None else rgb) * gain, 0, 1).astype(np.float32)
         if coloured and aug.colour_field > 0 and rng.random() < aug.colour_field:
             rgb = random_colour_field(self.prep.xyz[idx], rng)
