@@ -219,6 +219,9 @@ def test_synthetic_spec_settings_reach_the_generator():
     assert objects(crowded) > objects(sparse)
     matched = open_dataset("synthetic:indoor:1:matched_colours=1,num_points=20000").scenes[0].load()
     np.testing.assert_array_equal(matched.rgb, generate_scan("indoor", 0, 0, num_points=20000, matched_colours=1.0).rgb)
+    cut = open_dataset("synthetic:indoor:1:partial_height=1,num_points=20000").scenes[0].load()
+    np.testing.assert_array_equal(cut.xyz, generate_scan("indoor", 0, 0, num_points=20000, partial_height=1.0).xyz)
+    assert cut.num_points < 20000
 
 
 @pytest.mark.parametrize(
@@ -235,6 +238,7 @@ def test_synthetic_spec_settings_reach_the_generator():
         ("synthetic:tabletop:4:furniture_per_m2=1", "unknown synthetic tabletop setting"),
         ("synthetic:indoor:4:num_points=0", "must be positive"),
         ("synthetic:indoor:4:matched_colours=1.5", "probability"),
+        ("synthetic:indoor:4:partial_height=2", "partial_height is a probability"),
         ("scannet:/no/such/folder", "no such folder"),
         ("folder:", "KIND:ARGUMENT"),
     ],

@@ -253,3 +253,45 @@ def test_matched_colours_share_a_colour_per_palette_and_zero_changes_nothing():
     assert np.ptp(np.stack([own("wood") for _ in range(8)]), axis=0).max() > 40
     with pytest.raises(ValueError, match="matched_colours"):
         RoomColours(rng, 1.5)
+
+
+def test_partial_height_cuts_a_scan_at_a_height_varying_over_the_room_and_zero_changes_nothing():
+    """``partial_height=1``: every room's scan is cut at a height that varies smoothly over the
+    floor plan (wall tops spread along the walls; at least 0.8 m; its points are the uncut scan's
+    points below the cut, instances renumbered over the objects left); ``0`` draws nothing, so
+    the scan is the default one; a probability above 1 is refused."""
+    from dataclasses import replace
+
+    from icm3d_cli.data.synthetic import MIN_COVERAGE, coverage_height
+
+    plain = render("indoor", seed=5, index=2, sensor_config=EXACT)
+    zero = render("indoor", seed=5, index=2, sensor_config=replace(EXACT, partial_height=0.0))
+    for name in ("xyz", "rgb", "instance", "semantic"):
+        np.testing.assert_array_equal(getattr(plain.scan, name), getattr(zero.scan, name))
+    for index in (2, 3):
+        full = render("indoor", seed=5, index=index, sensor_config=EXACT).scan
+        cut = render("indoor", seed=5, index=index, sensor_config=replace(EXACT, partial_height=1.0)).scan
+        assert MIN_COVERAGE < cut.xyz[:, 2].max() and cut.num_points < full.num_points
+        # a subsequence of the uncut scan's rows, with their labels
+        rows = {tuple(p): k for k, p in enumerate(full.xyz.tolist())}
+        picked = np.array([rows[tuple(p)] for p in cut.xyz.tolist()])
+        assert np.all(np.diff(picked) > 0)
+        np.testing.assert_array_equal(cut.semantic, full.semantic[picked])
+        kept = np.zeros(full.num_points, bool)
+        kept[picked] = True
+        assert full.xyz[~kept, 2].min() > MIN_COVERAGE - 1e-6  # nothing below the lowest cut is lost
+        ids = np.unique(cut.instance)
+        np.testing.assert_array_equal(ids[ids > 0], np.arange(1, (ids > 0).sum() + 1))  # consecutive
+        pairs = np.unique(np.stack([cut.instance, full.instance[picked]], axis=1), axis=0)
+        assert len(pairs) == len(np.unique(cut.instance)) == len(np.unique(full.instance[picked]))
+        wall = cut.semantic == cut.class_names.index("wall")
+        cells = np.floor(cut.xyz[wall, :2] / 0.5).astype(int)
+        tops = [cut.xyz[wall][(cells == c).all(axis=1), 2].max() for c in np.unique(cells, axis=0)]
+        assert np.quantile(tops, 0.9) - np.quantile(tops, 0.1) > 0.2  # wall tops vary along the walls
+    xy = np.random.default_rng(0).uniform(0, 6, (5000, 2))
+    h = coverage_height(xy, np.random.default_rng(1))
+    near = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < 0.05
+    i, j = np.nonzero(np.triu(near, 1))
+    assert h.min() >= MIN_COVERAGE and np.abs(h[i] - h[j]).max() < 0.3  # smooth over the floor plan
+    with pytest.raises(ValueError, match="partial_height"):
+        SensorConfig(partial_height=1.5)

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from icm3d_cli.data.fields import plane_wave_field
 from icm3d_cli.scan import Scan
 
 MIN_EXTENT = 0.1
@@ -170,17 +171,12 @@ def random_colour_field(xyz: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return (0.5 + 0.5 * np.sin(np.asarray(xyz, np.float64) @ w + phase)).astype(np.float32)
 
 
-def random_shading(xyz: np.ndarray, spread: float, rng: np.random.Generator, waves: int = 4) -> np.ndarray:
-    """Gains ``(N, 1)`` > 0 that vary smoothly over space: ``exp(spread * s(x))`` with ``s`` a sum of
-    ``waves`` plane waves of random direction, period 0.5-3 m and phase, scaled to unit variance,
-    so that a block's brightness drifts across and between its surfaces as it does under real
-    lighting, with no regard for where objects meet."""
-    direction = rng.normal(size=(3, waves))
-    direction /= np.linalg.norm(direction, axis=0, keepdims=True)
-    w = direction * (2 * np.pi / rng.uniform(0.5, 3.0, waves))
-    phase = rng.uniform(0, 2 * np.pi, waves)
-    field = np.sin(np.asarray(xyz, np.float64) @ w + phase).sum(axis=1) / np.sqrt(waves / 2)
-    return np.exp(spread * field)[:, None].astype(np.float32)
+def random_shading(xyz: np.ndarray, spread: float, rng: np.random.Generator) -> np.ndarray:
+    """Gains ``(N, 1)`` > 0 that vary smoothly over space: ``exp(spread * s(x))`` with ``s`` a
+    :func:`.fields.plane_wave_field` (4 waves of period 0.5-3 m, unit variance), so that a block's
+    brightness drifts across and between its surfaces as it does under real lighting, with no
+    regard for where objects meet."""
+    return np.exp(spread * plane_wave_field(xyz, rng, (0.5, 3.0), 4))[:, None].astype(np.float32)
 
 
 NO_AUGMENT = AugmentConfig(rotate_z=False, flip=False, scale=(1.0, 1.0), colour_jitter=0.0, dropout=0.0, voxel=(0.0, 0.0))

@@ -106,7 +106,7 @@ def split_by_room(dataset: Dataset, val_fraction: float = 0.2, seed: int = 0, va
 
 # generator settings a synthetic spec may carry (``:KEY=VALUE,...``), per kind, with their type
 SYNTHETIC_OPTIONS: dict[str, dict[str, type]] = {
-    "indoor": {"furniture_per_m2": float, "matched_colours": float, "num_points": int},
+    "indoor": {"furniture_per_m2": float, "matched_colours": float, "partial_height": float, "num_points": int},
     "tabletop": {"num_points": int},
 }
 
@@ -125,8 +125,8 @@ def _synthetic_options(kind: str, text: str, spec: str) -> dict[str, float | int
             raise UsageError(f"dataset spec {spec!r}: {key} must be a {allowed[key].__name__}, got {value!r}") from None
         if not number >= 0 or (key == "num_points" and number < 1):
             raise UsageError(f"dataset spec {spec!r}: {key} must be positive, got {value!r}")
-        if key == "matched_colours" and number > 1:
-            raise UsageError(f"dataset spec {spec!r}: matched_colours is a probability, in [0, 1]; got {value!r}")
+        if key in ("matched_colours", "partial_height") and number > 1:
+            raise UsageError(f"dataset spec {spec!r}: {key} is a probability, in [0, 1]; got {value!r}")
         options[key] = number
     return options
 

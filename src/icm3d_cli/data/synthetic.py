@@ -23,6 +23,7 @@ import numpy as np
 
 from icm3d_cli.data import sensor
 from icm3d_cli.data.classes import INDOOR_STUFF, TABLETOP_STUFF
+from icm3d_cli.data.fields import plane_wave_field
 from icm3d_cli.data.rooms import indoor_scene
 from icm3d_cli.data.scene import SyntheticScene
 from icm3d_cli.data.tabletop import tabletop_scene
@@ -35,13 +36,39 @@ STUFF = {"indoor": INDOOR_STUFF, "tabletop": TABLETOP_STUFF}
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """How a scene is scanned. ``noise`` scales the sensor's range noise (0 = exact surfaces)."""
+    """How a scene is scanned. ``noise`` scales the sensor's range noise (0 = exact surfaces).
+    ``partial_height``: the probability that the scan covers the room only up to a height that
+    varies over the floor plan (:func:`coverage_height`: a mean drawn from
+    :data:`PARTIAL_HEIGHTS` metres above ``z = 0``, an indoor room's floor, plus a smooth
+    random field), every point above it dropped, as in handheld RGB-D scans: their walls end
+    anywhere between 1 m and the ceiling along the room (ScanNet's, per half-metre of wall:
+    tenth percentile 0.8-2.2 m, median 1.1-2.9 m) and the ceiling is mostly missing. A synthetic
+    wall that spans floor to ceiling is what a model otherwise learns walls to be; cut short,
+    it looks like a door or a cabinet front. The draws come after everything else, so a cut
+    scan is the uncut one's points below the cut; 0 draws nothing."""
 
     num_points: int = 200_000
     noise: float = 1.0
     colour: bool = True
     min_range: float = 0.2
     max_range: float = 15.0
+    partial_height: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.partial_height <= 1:
+            raise ValueError(f"partial_height must be a probability in [0, 1], got {self.partial_height}")
+
+
+PARTIAL_HEIGHTS = (1.2, 2.6)
+MIN_COVERAGE = 0.8  # no scan stops lower than this
+
+
+def coverage_height(xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``(N,)`` the height up to which a partial scan covers each floor position ``xy (N, 2)``:
+    a mean from :data:`PARTIAL_HEIGHTS` plus 0.3-0.7 m times a plane-wave field of 1-4 m period
+    over the floor plan, at least :data:`MIN_COVERAGE`."""
+    mean, spread = rng.uniform(*PARTIAL_HEIGHTS), rng.uniform(0.3, 0.7)
+    return np.maximum(mean + spread * plane_wave_field(xy, rng, (1.0, 4.0), 4), MIN_COVERAGE)
 
 
 DEFAULT_SENSOR = {"indoor": SensorConfig(), "tabletop": SensorConfig(num_points=60_000, max_range=2.5)}
@@ -97,11 +124,19 @@ def scan_scene(scene: SyntheticScene, rng: np.random.Generator, config: SensorCo
     if config.colour:
         base = np.stack([o.colour for o in scene.objects])[hits.mesh_index]
         rgb = sensor.shade(base, hits, rng)
+    keep = slice(None)
+    if config.partial_height > 0 and rng.random() < config.partial_height:
+        keep = np.flatnonzero(xyz[:, 2] <= coverage_height(xyz[:, :2], rng))
+    mesh_index = hits.mesh_index[keep]
+    if not isinstance(keep, slice):  # objects the cut left without points are no instance
+        present = np.zeros(len(scene.objects), dtype=bool)
+        present[mesh_index] = True
+        instance_of_object = np.where(present, np.cumsum(present), 0).astype(np.int32)
     scan = Scan(
-        xyz=xyz.astype(np.float32),
-        rgb=rgb,
-        semantic=object_class[hits.mesh_index],
-        instance=instance_of_object[hits.mesh_index],
+        xyz=xyz[keep].astype(np.float32),
+        rgb=None if rgb is None else rgb[keep],
+        semantic=object_class[mesh_index],
+        instance=instance_of_object[mesh_index],
         class_names=list(scene.class_names),
     )
     return Rendered(scan, scene, instance_of_object)
