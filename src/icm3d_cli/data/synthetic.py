@@ -42,7 +42,8 @@ class SensorConfig:
     :data:`PARTIAL_HEIGHTS` metres above ``z = 0``, an indoor room's floor, plus a smooth
     random field), every point above it dropped, as in handheld RGB-D scans: their walls end
     anywhere between 1 m and the ceiling along the room (ScanNet's, per half-metre of wall:
-    tenth percentile 0.8-2.2 m, median 1.1-2.9 m) and the ceiling is mostly missing. A synthetic
+    tenth percentile 0.8-2.2 m, median 0.8-2.9 m over the 17 scans, ``bench/wall_heights.py``)
+    and the ceiling is mostly missing. A synthetic
     wall that spans floor to ceiling is what a model otherwise learns walls to be; cut short,
     it looks like a door or a cabinet front. The draws come after everything else, so a cut
     scan is the uncut one's points below the cut; 0 draws nothing."""
