@@ -17,16 +17,19 @@ transductive, label-free adaptation: report them as such.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import sys
 import time
 from pathlib import Path
 
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_model import add_model_data_arguments  # noqa: E402
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", required=True)
-    parser.add_argument("--data", required=True)
-    parser.add_argument("--synthetic-seed", type=int, default=9000)
-    parser.add_argument("--rooms", default="", help="comma-separated room names to keep")
+    add_model_data_arguments(parser, class_map=False)
     parser.add_argument("--batch", type=int, default=8, help="windows per statistics batch")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -47,7 +50,7 @@ def main() -> None:
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     if rooms:
-        data = data.subset(rooms)
+        data = dataclasses.replace(data, scenes=data.scenes_in(rooms))
     norms = [m for m in network.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     if not norms:
         raise SystemExit(f"{args.model} has no BatchNorm layers")

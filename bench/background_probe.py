@@ -24,9 +24,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_model import add_model_data_arguments  # noqa: E402
 
 COLOURS = ("own", "grey", "block-mean", "dark", "shading", "dark+shading")
 
@@ -68,10 +73,7 @@ def altered(load, keep: int, jitter: float, degrees: float):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", required=True)
-    parser.add_argument("--data", required=True)
-    parser.add_argument("--synthetic-seed", type=int, default=9000)
-    parser.add_argument("--rooms", default="", help="comma-separated room names to keep")
+    add_model_data_arguments(parser, class_map=False)
     parser.add_argument("--blocks", type=int, default=60)
     parser.add_argument("--colours", choices=COLOURS, default="own")
     parser.add_argument("--spread", type=float, default=0.5, help="log-gain spread of --colours shading")
@@ -103,7 +105,7 @@ def main() -> None:
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     if rooms:
-        data = data.subset(rooms)
+        data = dataclasses.replace(data, scenes=data.scenes_in(rooms))
     if args.keep_points or args.jitter or args.rotate:
         data = dataclasses.replace(data, scenes=tuple(
             dataclasses.replace(ref, load=altered(ref.load, args.keep_points, args.jitter, args.rotate))

@@ -23,13 +23,15 @@ from icm3d_cli.pipeline.segment import SegmentOptions
 MAPS = {"scannet20": INDOOR_TO_SCANNET20, "s3dis": INDOOR_TO_S3DIS}
 
 
-def add_model_data_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--model --data --synthetic-seed --rooms --map``, shared with the other whole-scan benches."""
+def add_model_data_arguments(parser: argparse.ArgumentParser, class_map: bool = True) -> None:
+    """``--model --data --synthetic-seed --rooms`` (and ``--map``), shared with the other benches
+    that run a model on a dataset."""
     parser.add_argument("--model", required=True)
     parser.add_argument("--data", required=True)
     parser.add_argument("--synthetic-seed", type=int, default=9000)
     parser.add_argument("--rooms", default="", help="comma-separated room names or prefixes to keep")
-    parser.add_argument("--map", choices=sorted(MAPS), default=None)
+    if class_map:
+        parser.add_argument("--map", choices=sorted(MAPS), default=None)
 
 
 def main() -> None:
