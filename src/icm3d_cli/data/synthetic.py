@@ -43,10 +43,10 @@ class SensorConfig:
     random field), every point above it dropped, as in handheld RGB-D scans: their walls end
     anywhere between 1 m and the ceiling along the room (ScanNet's, per half-metre of wall:
     tenth percentile 0.8-2.2 m, median 0.8-2.9 m over the 17 scans, ``bench/wall_heights.py``)
-    and the ceiling is mostly missing. A synthetic
-    wall that spans floor to ceiling is what a model otherwise learns walls to be; cut short,
-    it looks like a door or a cabinet front. The draws come after everything else, so a cut
-    scan is the uncut one's points below the cut; 0 draws nothing."""
+    and the ceiling is mostly missing. A synthetic wall that spans floor to ceiling is what a
+    model otherwise learns walls to be; cut short, it looks like a door or a cabinet front. The
+    draws come after everything else, so a cut scan is the uncut one's points below the cut;
+    0 draws nothing."""
 
     num_points: int = 200_000
     noise: float = 1.0
@@ -116,26 +116,23 @@ def scan_scene(scene: SyntheticScene, rng: np.random.Generator, config: SensorCo
     noise = sensor.depth_camera_noise() if camera else sensor.laser_noise()
     xyz = sensor.add_range_noise(hits, lambda r: noise(r) * config.noise, rng) if config.noise > 0 else hits.xyz
 
-    class_index = {name: i for i, name in enumerate(scene.class_names)}
-    object_class = np.array([class_index[o.cls] for o in scene.objects], dtype=np.int32)
-    present = np.zeros(len(scene.objects), dtype=bool)
-    present[hits.mesh_index] = True
-    instance_of_object = np.where(present, np.cumsum(present), 0).astype(np.int32)
     rgb = None
     if config.colour:
         base = np.stack([o.colour for o in scene.objects])[hits.mesh_index]
         rgb = sensor.shade(base, hits, rng)
-    keep = slice(None)
+    mesh_index = hits.mesh_index
     if config.partial_height > 0 and rng.random() < config.partial_height:
         keep = np.flatnonzero(xyz[:, 2] <= coverage_height(xyz[:, :2], rng))
-    mesh_index = hits.mesh_index[keep]
-    if not isinstance(keep, slice):  # objects the cut left without points are no instance
-        present = np.zeros(len(scene.objects), dtype=bool)
-        present[mesh_index] = True
-        instance_of_object = np.where(present, np.cumsum(present), 0).astype(np.int32)
+        xyz, mesh_index, rgb = xyz[keep], mesh_index[keep], None if rgb is None else rgb[keep]
+
+    class_index = {name: i for i, name in enumerate(scene.class_names)}
+    object_class = np.array([class_index[o.cls] for o in scene.objects], dtype=np.int32)
+    present = np.zeros(len(scene.objects), dtype=bool)  # objects with no point are no instance
+    present[mesh_index] = True
+    instance_of_object = np.where(present, np.cumsum(present), 0).astype(np.int32)
     scan = Scan(
-        xyz=xyz[keep].astype(np.float32),
-        rgb=None if rgb is None else rgb[keep],
+        xyz=xyz.astype(np.float32),
+        rgb=rgb,
         semantic=object_class[mesh_index],
         instance=instance_of_object[mesh_index],
         class_names=list(scene.class_names),
