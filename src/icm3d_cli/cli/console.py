@@ -118,8 +118,23 @@ def report_errors() -> Iterator[None]:
     except Exception as e:  # noqa: BLE001 - the last line of defence
         if settings.verbose:
             stderr.print(traceback.format_exc(), markup=False)
+        if caused_by_interrupt(e):  # Ctrl-C inside a C extension's import comes out as its ImportError
+            error_line("interrupted")
+            raise typer.Exit(130) from None
         error_line(f"internal error: {type(e).__name__}: {e} (rerun with --verbose for details)")
         raise typer.Exit(EXIT_SOME_FAILED) from None
+
+
+def caused_by_interrupt(error: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``error``'s chain of causes and contexts."""
+    seen: set[int] = set()
+    cause: BaseException | None = error
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
 
 
 def not_built(command: str, issue: str) -> None:

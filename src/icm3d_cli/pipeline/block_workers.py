@@ -27,6 +27,8 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING, Any
 
+from icm3d_cli.pipeline.helper_process import follow_main_process, starting_helpers
+
 if TYPE_CHECKING:
     from icm3d_cli.data.blocks import Tiling
     from icm3d_cli.model.decode import DecodeSettings
@@ -79,15 +81,13 @@ def _quiet(threads: int) -> None:
 
     import torch
 
-    from icm3d_cli.pipeline.helper_process import follow_main_process
-
-    follow_main_process()
     torch.set_num_threads(threads)
     logging.getLogger("icm3d").addHandler(logging.NullHandler())
 
 
 def _init(folder: str, precision: str, threads: int) -> None:
     """A spawned helper: a fresh interpreter opening the model folder."""
+    follow_main_process()
     os.environ["OMP_NUM_THREADS"] = str(threads)  # OpenMP's default, before torch loads its runtime
     from icm3d_cli.allocator import keep_freed_memory
     from icm3d_cli.pipeline.models import open_model
@@ -99,6 +99,7 @@ def _init(folder: str, precision: str, threads: int) -> None:
 
 def _init_forked(model: Model, threads: int) -> None:
     """A forked helper: the parent's model, inherited (the allocator settings are too)."""
+    follow_main_process()
     _quiet(threads)
     _HELPER["model"] = model
 
@@ -144,7 +145,8 @@ class BlockWorkers:
         else:
             init, args = _init, (str(model.folder), model.precision, threads)
         self._pool = ProcessPoolExecutor(count, mp_context=mp.get_context(start), initializer=init, initargs=args)
-        self._started = [self._pool.submit(_ready) for _ in range(count)]
+        with starting_helpers():  # the pool starts its processes on these submissions
+            self._started = [self._pool.submit(_ready) for _ in range(count)]
         self.broken: str | None = None  # why the helpers are no longer used, once they fail
 
     def __enter__(self) -> BlockWorkers:

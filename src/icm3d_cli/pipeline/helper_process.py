@@ -6,6 +6,12 @@ half-way through a file, or, if it survived while the main process exited, wait 
 ever, an orphan holding the terminal's pipes. So helpers ignore it; the main process decides
 (a batch finishes the files in progress, see :mod:`.segment_batch`), and on Linux the helper is
 killed as soon as the main process ends, however it ends (``PR_SET_PDEATHSIG``).
+
+A helper cannot ignore Ctrl-C before its first line runs: a spawned interpreter imports for a
+second or more first, and a Ctrl-C then would print its traceback or break the pool. So the
+main process starts helpers inside :func:`starting_helpers`, with SIGINT blocked: the children
+inherit the blocked signal (the signal mask survives fork and exec) and keep a Ctrl-C pending
+until :func:`follow_main_process` ignores it (which discards it) and unblocks it.
 """
 
 from __future__ import annotations
@@ -13,12 +19,34 @@ from __future__ import annotations
 import os
 import signal
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+_CAN_BLOCK = hasattr(signal, "pthread_sigmask")
+
+
+@contextmanager
+def starting_helpers() -> Iterator[None]:
+    """Block SIGINT in this thread while the body starts helper processes, so that they start
+    with it blocked; a Ctrl-C meanwhile reaches this process when the body ends (or at once, if
+    another of its threads takes it), never a helper that cannot ignore it yet."""
+    if not _CAN_BLOCK:
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def follow_main_process() -> None:
-    """Ignore SIGINT; on Linux, get SIGKILL when the parent process dies (and exit at once if it
-    already has)."""
+    """Ignore SIGINT (one pending since the start is discarded) and unblock it; on Linux, get
+    SIGKILL when the parent process dies (and exit at once if it already has). Call it first in a
+    helper's initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _CAN_BLOCK:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if sys.platform.startswith("linux"):
         import ctypes
 

@@ -309,12 +309,13 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(folder: str, device: str, precision: str, threads: int, queue) -> None:
-    import torch
-
     from icm3d_cli.pipeline.helper_process import follow_main_process
-    from icm3d_cli.pipeline.models import open_model
 
     follow_main_process()
+    import torch
+
+    from icm3d_cli.pipeline.models import open_model
+
     torch.set_num_threads(threads)
     logger = logging.getLogger("icm3d")
     logger.handlers.clear()
@@ -347,6 +348,8 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
 
     import torch
 
+    from icm3d_cli.pipeline.helper_process import starting_helpers
+
     ctx = mp.get_context("spawn")
     events = ctx.Queue()
     workers = min(batch.workers, len(jobs))
@@ -356,8 +359,9 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
                              initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
         pending = {}
-        for job in jobs:
-            pending[pool.submit(_worker_run, job, options, batch)] = job
+        with starting_helpers():  # the pool starts its processes on these submissions
+            for job in jobs:
+                pending[pool.submit(_worker_run, job, options, batch)] = job
         started: set[int] = set()
 
         def collect(fut) -> None:

@@ -1,0 +1,49 @@
+"""The CLI's last line of defence (``console.report_errors``): exit codes of what escapes a command."""
+
+from __future__ import annotations
+
+import pytest
+import typer
+
+from icm3d_cli.cli.console import caused_by_interrupt, report_errors
+
+
+def _import_interrupted() -> None:
+    """What a Ctrl-C inside a C extension's module init looks like (Open3D's pybind: ImportError
+    raised from the KeyboardInterrupt)."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as e:
+        raise ImportError("initialization failed") from e
+
+
+def _bug() -> None:
+    try:
+        raise ValueError("inner")
+    except ValueError:
+        raise RuntimeError("outer")  # noqa: B904 - an implicit context, no interrupt in it
+
+
+@pytest.mark.parametrize(("body", "code", "line"), [
+    (_import_interrupted, 130, "error: interrupted"),
+    (lambda: (_ for _ in ()).throw(KeyboardInterrupt()), 130, "error: interrupted"),
+    (_bug, 1, "error: internal error: RuntimeError: outer"),
+])
+def test_interrupts_exit_130_even_inside_an_import_and_bugs_exit_1(body, code, line, capsys):
+    with pytest.raises(typer.Exit) as exit_info:
+        with report_errors():
+            body()
+    assert exit_info.value.exit_code == code
+    assert line in capsys.readouterr().err.replace("\n", " ")
+
+
+def test_caused_by_interrupt_follows_causes_and_contexts_and_stops_on_cycles():
+    with pytest.raises(ImportError) as info:
+        _import_interrupted()
+    assert caused_by_interrupt(info.value)
+    with pytest.raises(RuntimeError) as info:
+        _bug()
+    assert not caused_by_interrupt(info.value)
+    a, b = ValueError("a"), ValueError("b")
+    a.__context__, b.__context__ = b, a
+    assert not caused_by_interrupt(a)
