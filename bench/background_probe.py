@@ -6,8 +6,8 @@ makes it (not a test).
     .venv/bin/python bench/background_probe.py --model models/indoor-synthetic \
         --data synthetic:indoor:4 --synthetic-seed 9000 --colours dark
 
-Draws ``--blocks`` training-style blocks of the dataset (the default training config's block
-sampling with no augmentation; the model's features), runs the model as inference does, and
+Draws ``--blocks`` training-style blocks of the dataset (training's block sampling with no
+augmentation, on the model's own block settings and features), runs the model as inference does, and
 prints for the rows of instances the share whose highest cube per axis lies in the instance's
 target range (and the mean output on that range); for every other row (walls, floors,
 unlabelled: the training targets' background), the share that is *lit*: above the mask
@@ -97,11 +97,8 @@ def main() -> None:
         raise SystemExit("the probe reads the project head's outputs; this model has none")
     if "r" not in model.config.feature_names and args.colours != "own":
         raise SystemExit("this model takes no colours")
-    base = resolve_config(None, [])
-    blocks = dataclasses.replace(base.blocks, block_size=model.blocks.block_size, num_points=model.blocks.num_points,
-                                 use_rgb=model.blocks.use_rgb, use_normalized_xyz=model.blocks.use_normalized_xyz,
-                                 use_grid_xyz=model.blocks.use_grid_xyz)
-    config = dataclasses.replace(base, model=model.config, blocks=blocks, augment=NO_AUGMENT)
+    # the model's own block settings (as segment uses them), training's sampling with no augmentation
+    config = dataclasses.replace(resolve_config(None, []), model=model.config, blocks=model.blocks, augment=NO_AUGMENT)
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     if rooms:
