@@ -10,11 +10,19 @@ Segments every scan as ``segment`` does and prints:
   colour (r, g, b averaged, 0-1, after ``--rgb-gain``) and how much the brightness varies within
   one instance of the class (standard deviation over mean, averaged over instances of 200 points
   or more: uneven lighting);
-- of all points in predicted instances: the share that are ground-truth stuff, and unlabelled;
+- of all points in predicted instances: the share that are ground-truth stuff, unlabelled, points
+  of the object the instance is mostly made of, and points of other objects;
+- for the predicted instances made mostly of object points, measured against that object (their
+  best ground-truth match): median size ratio, coverage (share of the object's points taken) and
+  purity (share of the instance that is the object). Fragments show as low coverage with high
+  purity, blobs as the reverse;
 - class-agnostic AP50 / AP25 / mCov / mPrec / mRec as ``evaluate`` computes them, for the
   predictions as they are and with oracle clean-ups of the predicted instances: ground-truth
   stuff points taken out; stuff and unlabelled points taken out; and the points the model
-  itself calls stuff taken out (what a decoder could do without ground truth).
+  itself calls stuff taken out (what a decoder could do without ground truth); and two geometric
+  clean-ups without ground truth: the large planes the classical baseline removes (RANSAC,
+  :func:`~icm3d_cli.baselines.classical.remove_planes`) taken out, and every instance split into
+  its connected parts (DBSCAN, 6 cm; parts under 30 points dropped).
 
 A large gain from the oracle rows says that the instances swallow walls and floors (or clutter)
 rather than split objects wrongly. ``--rgb-gain`` multiplies the scans' colours first (real scans
@@ -33,6 +41,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_model import MAPS, add_model_data_arguments  # noqa: E402
 
+from icm3d_cli.baselines.classical import ClassicalSettings, dbscan, remove_planes  # noqa: E402
 from icm3d_cli.data.datasets import open_dataset  # noqa: E402
 from icm3d_cli.metrics.evaluate import evaluate  # noqa: E402
 from icm3d_cli.metrics.inputs import EvalScan  # noqa: E402
@@ -41,7 +50,44 @@ from icm3d_cli.pipeline.models import open_model  # noqa: E402
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan  # noqa: E402
 
 MODEL_STUFF = ("wall", "floor", "ceiling")
-VARIANTS = ("as predicted", "GT stuff out (oracle)", "GT stuff + unlabelled out (oracle)", "predicted stuff out")
+VARIANTS = ("as predicted", "GT stuff out (oracle)", "GT stuff + unlabelled out (oracle)", "predicted stuff out",
+            "large planes out (RANSAC)", "split into connected parts")
+SPLIT_EPS, SPLIT_MIN_POINTS = 0.06, 30
+
+
+def connected_parts(xyz: np.ndarray, instance: np.ndarray) -> np.ndarray:
+    """Every instance (id > 0) split into its DBSCAN clusters (``SPLIT_EPS``); parts under
+    ``SPLIT_MIN_POINTS`` points and DBSCAN noise lose their instance."""
+    out = np.zeros_like(instance)
+    next_id = 1
+    for k in np.unique(instance[instance > 0]):
+        rows = np.flatnonzero(instance == k)
+        labels = dbscan(xyz[rows], SPLIT_EPS, 5)
+        for c in np.unique(labels[labels >= 0]):
+            part = rows[labels == c]
+            if len(part) >= SPLIT_MIN_POINTS:
+                out[part] = next_id
+                next_id += 1
+    return out
+
+
+def match_figures(gt_instance: np.ndarray, gt_object: np.ndarray, instance: np.ndarray) -> tuple[list, np.ndarray]:
+    """``([(size ratio, coverage, purity) per object-majority instance], composition)``:
+    composition = points of all predicted instances that are their main object's, and other
+    objects'. An instance's main object is the ground-truth object holding most of its points."""
+    figures, own, other = [], 0, 0
+    for k in np.unique(instance[instance > 0]):
+        rows = instance == k
+        objects = gt_instance[rows & gt_object]
+        if len(objects) == 0:
+            continue
+        ids, counts = np.unique(objects, return_counts=True)
+        main, shared = ids[counts.argmax()], int(counts.max())
+        own, other = own + shared, other + len(objects) - shared
+        if 2 * len(objects) > rows.sum():
+            size = int((gt_instance == main).sum())
+            figures.append((rows.sum() / size, shared / size, shared / rows.sum()))
+    return figures, np.array([own, other])
 
 
 def brightness_spreads(rgb: np.ndarray, instance: np.ndarray, min_points: int = 200) -> list[float]:
@@ -77,6 +123,8 @@ def main() -> None:
     colours: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     spreads: dict[str, list[float]] = {target[i]: [] for i in stuff_ids}
     in_instance, of_stuff, of_unlabelled = 0, 0, 0
+    objects_in_instances = np.zeros(2, np.int64)
+    matches: list = []
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     for ref in data.scenes_in(rooms):
         scan = ref.load()
@@ -96,9 +144,18 @@ def main() -> None:
         in_instance += int(inst.sum())
         of_stuff += int((inst & gt_stuff).sum())
         of_unlabelled += int((inst & (scan.semantic < 0)).sum())
-        drops = (None, gt_stuff, gt_stuff | (scan.semantic < 0), np.isin(seg.semantic, model_stuff))
+        gt_object = (scan.semantic >= 0) & ~gt_stuff & (scan.instance > 0)
+        figures, composition = match_figures(scan.instance, gt_object, seg.instance)
+        matches += figures
+        objects_in_instances += composition
+        xyz = scan.local_xyz().astype(np.float64)
+        drops = (None, gt_stuff, gt_stuff | (scan.semantic < 0), np.isin(seg.semantic, model_stuff),
+                 remove_planes(xyz, ClassicalSettings()), None)
         for name, drop in zip(VARIANTS, drops):
-            pred = seg.instance if drop is None else np.where(drop, 0, seg.instance)
+            if name == "split into connected parts":
+                pred = connected_parts(xyz, seg.instance)
+            else:
+                pred = seg.instance if drop is None else np.where(drop, 0, seg.instance)
             variants[name].append(EvalScan(scan.instance, scan.semantic, pred, lut[seg.semantic], seg.score, name=ref.name))
 
     print(f"\n# {args.model} on {args.data} {args.rooms} (colours x {args.rgb_gain}, merge overlap {args.merge_overlap})")
@@ -113,8 +170,13 @@ def main() -> None:
               + (f"; mean colour {np.concatenate(colours[c]).mean():.2f} of full scale" if colours[c] else "")
               + (f", brightness spread within an instance {100 * np.mean(spreads[c]):.0f} % of its mean" if spreads[c] else ""))
     if in_instance:
+        own, other = objects_in_instances / in_instance
         print(f"points in predicted instances: {in_instance}; ground-truth stuff {of_stuff / in_instance:.2f}, "
-              f"unlabelled {of_unlabelled / in_instance:.2f}")
+              f"unlabelled {of_unlabelled / in_instance:.2f}, their main object {own:.2f}, other objects {other:.2f}")
+    if matches:
+        ratio, coverage, purity = np.median(np.array(matches), axis=0)
+        print(f"{len(matches)} instances mostly of one object, against it (median): size ratio {ratio:.2f}, "
+              f"coverage {coverage:.2f}, purity {purity:.2f}")
     exclude = [c for c in target if c in data.stuff]
     for name, scans in variants.items():
         r = evaluate(scans, target, exclude)["class_agnostic"]
