@@ -18,7 +18,9 @@ With ``--mask-thresholds`` the oracle-scores variant is also decoded at those ma
 For each it prints recall (ground-truth instances of at least ``min_points`` points matched by a
 decoded instance at IoU >= 0.5) and precision (decoded instances that match one), plus the
 per-point semantic accuracy, the mean predicted score at positive cubes against the mean of
-the 20 highest negative cubes, and per axis the mean projection value (the maximum over the
+the 20 highest negative cubes, for the predicted and oracle-scores variants the median coverage
+and purity of each truth's best-IoU decoded instance (fragments: low coverage; blobs: low
+purity), and per axis the mean projection value (the maximum over the
 instance's positive columns) of an instance's own points and of the block's other points. A low ``oracle scores`` recall says the category (mask) branch
 limits the model; a low ``oracle masks`` recall says the cube score head does. The predicted and
 oracle-scores recalls are also split by the instance's size in the block (``--size-bins``, rows
@@ -36,11 +38,13 @@ import numpy as np
 VARIANTS = ("predicted", "oracle scores", "oracle masks", "oracle both")
 
 
-def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) -> tuple[np.ndarray, int]:
-    """``(hit (T,) bool: truth t matched, matched decoded count)`` at IoU >= ``iou``; each decoded
-    instance matches at most one truth (its best), index arrays of one block."""
+def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) -> tuple[np.ndarray, int, np.ndarray]:
+    """``(hit (T,) bool: truth t matched, matched decoded count, fit (T, 2))`` at IoU >= ``iou``;
+    each decoded instance matches at most one truth (its best), index arrays of one block.
+    ``fit[t]``: coverage (share of truth t in it) and purity (share of it that is truth t) of
+    truth t's best-IoU decoded instance (0, 0 without one)."""
     if not truth or not decoded:
-        return np.zeros(len(truth), bool), 0
+        return np.zeros(len(truth), bool), 0, np.zeros((len(truth), 2))
     n = int(max(max(t.max() for t in truth), max(d.max() for d in decoded))) + 1
     t = np.zeros((len(truth), n), bool)
     d = np.zeros((len(decoded), n), bool)
@@ -52,8 +56,11 @@ def match(truth: list[np.ndarray], decoded: list[np.ndarray], iou: float = 0.5) 
     union = t.sum(1)[:, None] + d.sum(1)[None, :] - inter
     ious = inter / np.maximum(union, 1)
     best = ious.argmax(axis=1)
-    hit = ious[np.arange(len(truth)), best] >= iou
-    return hit, len(set(best[hit].tolist()))
+    rows = np.arange(len(truth))
+    hit = ious[rows, best] >= iou
+    shared = inter[rows, best]
+    fit = np.stack([shared / t.sum(1), shared / np.maximum(d.sum(1)[best], 1)], axis=1)
+    return hit, len(set(best[hit].tolist())), fit
 
 
 def main() -> None:
@@ -94,6 +101,7 @@ def main() -> None:
     names = list(VARIANTS) + [f"oracle scores, mask > {t:g}" for t in thresholds]
     counts = {v: np.zeros(4, np.int64) for v in names}
     by_size = {v: np.zeros((len(edges), 2), np.int64) for v in ("predicted", "oracle scores")}  # truths, matched
+    fits: dict[str, list[np.ndarray]] = {v: [] for v in ("predicted", "oracle scores")}
     axis_inside, axis_outside = [], []  # truths, matched truths, decoded, matched decoded
     sem_hits = sem_total = 0
     pos_scores, top_neg_scores = [], []
@@ -135,9 +143,10 @@ def main() -> None:
                      for t in thresholds]
             for name, variant, decode_settings in runs:
                 decoded = [i.points for i in decode_block(variant, decode_settings, model.config.num_cubes)]
-                hit, hit_decoded = match(truth, decoded)
+                hit, hit_decoded, fit = match(truth, decoded)
                 counts[name] += (len(truth), int(hit.sum()), len(decoded), hit_decoded)
                 if name in by_size:
+                    fits[name].append(fit)
                     size_bin = np.searchsorted(edges, [len(t) for t in truth], side="right") - 1
                     np.add.at(by_size[name], (size_bin, 0), 1)
                     np.add.at(by_size[name], (size_bin, 1), hit.astype(np.int64))
@@ -157,7 +166,10 @@ def main() -> None:
         ho = by_size["oracle scores"][i][1]
         sizes[label] = {"truths": int(t), "predicted_recall": hp / max(t, 1), "oracle_scores_recall": ho / max(t, 1)}
         print(f"| {label} | {t} | {100 * hp / max(t, 1):.1f} | {100 * ho / max(t, 1):.1f} |")
-    extra = {"recall_by_rows": sizes, "semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
+    fit_medians = {name: np.median(np.concatenate(f), axis=0).tolist() if f else [0.0, 0.0] for name, f in fits.items()}
+    for name, (coverage, purity) in fit_medians.items():
+        print(f"{name}: each truth's best-IoU decoded instance (median) covers {coverage:.2f} of it, purity {purity:.2f}")
+    extra = {"recall_by_rows": sizes, "best_match_coverage_purity": fit_medians, "semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
              "score_top20_negative_cubes": float(np.mean(top_neg_scores)),
              "projection_inside_xyz": np.mean(axis_inside, axis=0).tolist(),
              "projection_outside_xyz": np.mean(axis_outside, axis=0).tolist()}
