@@ -67,6 +67,23 @@ def test_project_losses_match_loops():
     assert float(terms["total"]) == pytest.approx(2.0 * bce + 0.5 * np.mean(cate) + ce, rel=1e-4)
 
 
+def test_project_bce_covers_every_column_and_is_off_by_default():
+    config = ModelConfig(num_cubes=6, num_classes=5, class_names=tuple("abcde"))
+    blocks = [make_block(n=200, seed=s) for s in (4, 5)]
+    targets = [build_targets(x, i, s, config) for x, _, i, s in blocks]
+    out = _outputs(200, 6, 5, 2, "project", seed=1)
+    plain = compute_losses(out, targets)
+    assert "category_bce" not in plain
+    terms = compute_losses(out, targets, LossWeights(category_bce=0.7))
+    per_block = []
+    for b, t in enumerate(targets):
+        p = torch.sigmoid(out.proj_logits[b]).double()
+        g = t.proj.double()
+        per_block.append(float(-(g * torch.log(p) + (1 - g) * torch.log(1 - p)).mean()))
+    assert float(terms["category_bce"]) == pytest.approx(np.mean(per_block), rel=1e-5)
+    assert float(terms["total"]) == pytest.approx(float(plain["total"]) + 0.7 * np.mean(per_block), rel=1e-5)
+
+
 def test_flatten_loss_uses_positive_columns_only():
     config = ModelConfig(num_cubes=6, paradigm="flatten", num_classes=5, class_names=tuple("abcde"))
     x, _, i, s = make_block(n=300, seed=3)

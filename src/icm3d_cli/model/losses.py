@@ -1,4 +1,4 @@
-"""Losses of ICM-3D: ``L = w_score L_score + w_category L_cate + w_semantic L_sem``.
+"""Losses of ICM-3D: ``L = w_score L_score + w_category L_cate + w_semantic L_sem`` (+ ``w_bce L_proj``, off by default).
 
 - ``L_cate`` (Dice over the columns of positive categories only):
   project: for each axis the mean over its positive columns of ``1 - 2 sum(F G) / (sum F^2 + sum G^2)``,
@@ -8,6 +8,13 @@
 - ``L_score``: binary cross-entropy (from logits) over all ``Ns^3`` cubes, mean over the batch;
   ``score_pos_weight`` can up-weight the few positive cubes (default 1, the paper's plain BCE).
 - ``L_sem``: softmax cross-entropy over points, label -1 ignored.
+- ``L_proj`` (not in the paper; weight ``category_bce``, default 0 = the paper's loss): binary
+  cross-entropy (from logits) of the project maps against the per-point targets over *every*
+  column, mean over points, axes and columns, then over blocks. Dice only sees the columns of the
+  block's positive cubes, so a point's values at the other columns are never trained and the
+  maps may light them freely; on real scans the synthetic-trained model lights most of the 20
+  columns of most points (``bench/diagnose_blocks.py``), which makes every mask a blob. Logged as
+  ``category_bce`` when its weight is above 0.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
   ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
   ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
@@ -36,6 +43,7 @@ class LossWeights:
     category: float = 1.0
     semantic: float = 1.0
     score_pos_weight: float = 1.0
+    category_bce: float = 0.0
     # embed baseline: margins of the discriminative loss (ASIS: 0.5 and 1.5) and its regulariser
     delta_v: float = 0.5
     delta_d: float = 1.5
@@ -91,7 +99,8 @@ def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets,
 
 
 def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
-    """Loss terms of a batch: ``{"score", "category", "semantic", "total"}`` (scalars, float32).
+    """Loss terms of a batch: ``{"score", "category", "semantic", "total"}`` (scalars, float32),
+    plus ``"category_bce"`` when ``weights.category_bce > 0`` (project paradigm).
 
     ``targets[b]`` belongs to block ``b`` of ``outputs``; targets must be on the outputs' device.
     """
@@ -114,4 +123,10 @@ def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights
     else:
         semantic = logits.sum() * 0.0
     total = weights.score * score + weights.category * category + weights.semantic * semantic
-    return {"score": score, "category": category, "semantic": semantic, "total": total}
+    terms = {"score": score, "category": category, "semantic": semantic}
+    if weights.category_bce > 0 and outputs.proj_logits is not None:
+        terms["category_bce"] = torch.stack([
+            F.binary_cross_entropy_with_logits(outputs.proj_logits[b].float(), t.proj) for b, t in enumerate(targets)
+        ]).mean()
+        total = total + weights.category_bce * terms["category_bce"]
+    return {**terms, "total": total}
