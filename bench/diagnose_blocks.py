@@ -20,8 +20,12 @@ decoded instance at IoU >= 0.5) and precision (decoded instances that match one)
 per-point semantic accuracy, the mean predicted score at positive cubes against the mean of
 the 20 highest negative cubes, for the predicted and oracle-scores variants the median coverage
 and purity of each truth's best-IoU decoded instance (fragments: low coverage; blobs: low
-purity), and per axis the mean projection value (the maximum over the
-instance's positive columns) of an instance's own points and of the block's other points. A low ``oracle scores`` recall says the category (mask) branch
+purity), per axis how many of a row's ``Ns`` project columns exceed the mask threshold
+(mean and median over rows: a point lights one to a few columns where its instance's centroid
+lies, none if it has no instance), per axis the mean projection value (the maximum over the
+instance's positive columns) of an instance's own points and of the block's other points, and
+the same peak on the weakest of the three axes (a bound on any of the instance's masks at a row)
+for its own rows, other objects' rows, stuff rows and unlabelled rows. A low ``oracle scores`` recall says the category (mask) branch
 limits the model; a low ``oracle masks`` recall says the cube score head does. The predicted and
 oracle-scores recalls are also split by the instance's size in the block (``--size-bins``, rows
 of the block). Every instance is a truth, whatever ``model.target_min_rows`` left out in training.
@@ -102,6 +106,8 @@ def main() -> None:
     counts = {v: np.zeros(4, np.int64) for v in names}
     by_size = {v: np.zeros((len(edges), 2), np.int64) for v in ("predicted", "oracle scores")}  # truths, matched
     fits: dict[str, list[np.ndarray]] = {v: [] for v in ("predicted", "oracle scores")}
+    lit_columns: list[np.ndarray] = []  # per block row: columns above the mask threshold, per axis
+    bound: dict[str, list[float]] = {"own": [], "other objects": [], "stuff": [], "unlabelled": []}
     axis_inside, axis_outside = [], []  # truths, matched truths, decoded, matched decoded
     sem_hits = sem_total = 0
     pos_scores, top_neg_scores = [], []
@@ -131,6 +137,7 @@ def main() -> None:
                 "oracle both": dataclasses.replace(pred, cube_score=target.score.float(), proj=target.proj.float()),
             }
             proj = pred.proj.numpy()  # (N, 3, Ns)
+            lit_columns.append((proj > settings.mask_threshold).sum(axis=2))
             for k, iid in enumerate(target.instance_ids):
                 inside = block.instance == iid
                 if inside.sum() < settings.min_points or inside.all():
@@ -138,6 +145,13 @@ def main() -> None:
                 peak = np.stack([proj[:, ax, target.cube_lo[k][ax] : target.cube_hi[k][ax] + 1].max(axis=1) for ax in range(3)])
                 axis_inside.append(peak[:, inside].mean(axis=1))
                 axis_outside.append(peak[:, ~inside].mean(axis=1))
+                weakest = peak.min(axis=0)  # no mask of the instance's cubes can exceed it at a row
+                rows_of = {"own": inside, "other objects": (block.instance > 0) & ~inside,
+                           "stuff": (block.instance <= 0) & (block.semantic >= 0),
+                           "unlabelled": (block.instance <= 0) & (block.semantic < 0)}
+                for key, rows in rows_of.items():
+                    if rows.any():
+                        bound[key].append(float(weakest[rows].mean()))
             runs = [(name, variant, settings) for name, variant in variants.items()]
             runs += [(f"oracle scores, mask > {t:g}", variants["oracle scores"], dataclasses.replace(settings, mask_threshold=t))
                      for t in thresholds]
@@ -171,12 +185,20 @@ def main() -> None:
         print(f"{name}: each truth's best-IoU decoded instance (median) covers {coverage:.2f} of it, purity {purity:.2f}")
     extra = {"recall_by_rows": sizes, "best_match_coverage_purity": fit_medians, "semantic_accuracy": sem_hits / max(sem_total, 1), "score_at_positive_cubes": float(np.mean(pos_scores)),
              "score_top20_negative_cubes": float(np.mean(top_neg_scores)),
+             "lit_columns_mean_xyz": np.concatenate(lit_columns).mean(axis=0).tolist(),
+             "lit_columns_median_xyz": np.median(np.concatenate(lit_columns), axis=0).tolist(),
+             "weakest_axis_peak": {k: float(np.mean(v)) if v else None for k, v in bound.items()},
              "projection_inside_xyz": np.mean(axis_inside, axis=0).tolist(),
              "projection_outside_xyz": np.mean(axis_outside, axis=0).tolist()}
     print("semantic accuracy {:.1f} %, mean score at positive cubes {:.2f}, top-20 negative cubes {:.2f}".format(
         100 * extra["semantic_accuracy"], extra["score_at_positive_cubes"], extra["score_top20_negative_cubes"]))
     print("projection at the instance's positive columns, x y z: own points {}, other points {}".format(
         " ".join(f"{v:.2f}" for v in extra["projection_inside_xyz"]), " ".join(f"{v:.2f}" for v in extra["projection_outside_xyz"])))
+    print("weakest axis's projection at the instance's positive columns (mean per instance): " + ", ".join(
+        f"{k} {v:.2f}" for k, v in extra["weakest_axis_peak"].items() if v is not None))
+    print("columns above the mask threshold per row, of {}, x y z: mean {}, median {}".format(
+        model.config.num_cubes, " ".join(f"{v:.1f}" for v in extra["lit_columns_mean_xyz"]),
+        " ".join(f"{v:.0f}" for v in extra["lit_columns_median_xyz"])))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"model": args.model, "data": args.data, "rooms": rooms, "blocks_per_scan": args.blocks,
