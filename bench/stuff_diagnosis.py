@@ -149,13 +149,10 @@ def main() -> None:
         matches += figures
         objects_in_instances += composition
         xyz = scan.local_xyz().astype(np.float64)
-        drops = (None, gt_stuff, gt_stuff | (scan.semantic < 0), np.isin(seg.semantic, model_stuff),
-                 remove_planes(xyz, ClassicalSettings()), None)
-        for name, drop in zip(VARIANTS, drops):
-            if name == "split into connected parts":
-                pred = connected_parts(xyz, seg.instance)
-            else:
-                pred = seg.instance if drop is None else np.where(drop, 0, seg.instance)
+        drops = (gt_stuff, gt_stuff | (scan.semantic < 0), np.isin(seg.semantic, model_stuff),
+                 remove_planes(xyz, ClassicalSettings()))
+        preds = [seg.instance, *(np.where(drop, 0, seg.instance) for drop in drops), connected_parts(xyz, seg.instance)]
+        for name, pred in zip(VARIANTS, preds, strict=True):
             variants[name].append(EvalScan(scan.instance, scan.semantic, pred, lut[seg.semantic], seg.score, name=ref.name))
 
     print(f"\n# {args.model} on {args.data} {args.rooms} (colours x {args.rgb_gain}, merge overlap {args.merge_overlap})")

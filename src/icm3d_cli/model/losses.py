@@ -14,7 +14,8 @@
   block's positive cubes, so a point's values at the other columns are never trained and the
   maps may light them freely; on real scans the synthetic-trained model lights most of the 20
   columns of most points (``bench/diagnose_blocks.py``), which makes every mask a blob. Logged as
-  ``category_bce`` when its weight is above 0.
+  ``category_bce`` when its weight is above 0. Tried at weight 1 (docs/BENCHMARKS.md,
+  "Diagnosis"): fewer columns lit, masks no better separated.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
   ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
   ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
