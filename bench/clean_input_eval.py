@@ -6,7 +6,9 @@
 An oracle of the input, not of the output (``bench/stuff_diagnosis.py`` takes such points out of
 the predicted instances afterwards): for each ``--drop`` variant, every scan loses those points
 (``stuff``: the dataset's stuff classes, e.g. wall and floor; ``unlabelled``: semantic -1;
-``planes``: the large planes of the classical baseline, found without ground truth), is
+``planes``: the large planes of the classical baseline, found without ground truth;
+``predicted``: the points the model itself calls wall, floor or ceiling on a first pass over the
+whole scan, also without ground truth), is
 segmented as ``segment`` does, and the removed points come back without an instance. Scored
 with the ``evaluate`` metrics against the whole scan (stuff excluded, as in ``eval_model.py``),
 on all scans and on the ``--rooms`` given. A large gain says the model's instances are spoilt by
@@ -33,12 +35,17 @@ from icm3d_cli.pipeline.models import open_model  # noqa: E402
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan  # noqa: E402
 from icm3d_cli.scan import Scan  # noqa: E402
 
-KINDS = ("stuff", "unlabelled", "planes")
+KINDS = ("stuff", "unlabelled", "planes", "predicted")
+MODEL_STUFF = ("wall", "floor", "ceiling")
 
 
-def dropped_points(scan: Scan, kinds: set[str], stuff_ids: list[int]) -> np.ndarray:
-    """Boolean mask (N,) of the points ``kinds`` removes (see the module docstring)."""
+def dropped_points(scan: Scan, kinds: set[str], stuff_ids: list[int], first_pass: np.ndarray | None = None,
+                   model_stuff: list[int] = ()) -> np.ndarray:
+    """Boolean mask (N,) of the points ``kinds`` removes (see the module docstring);
+    ``first_pass``: the model's semantic labels of the whole scan, for ``predicted``."""
     drop = np.zeros(scan.num_points, bool)
+    if "predicted" in kinds:
+        drop |= np.isin(first_pass, model_stuff)
     if "stuff" in kinds:
         drop |= np.isin(scan.semantic, stuff_ids)
     if "unlabelled" in kinds:
@@ -68,11 +75,14 @@ def main() -> None:
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     scored: dict[str, list[EvalScan]] = {v: [] for v in variants}
     chosen_rooms = {ref.room for ref in data.scenes_in(rooms)} if rooms else set()
+    model_stuff = [i for i, c in enumerate(model.class_names) if c in MODEL_STUFF]
     for ref in data.scenes_in(()):
         scan = ref.load()
+        whole, _ = segment_scan(scan, model, SegmentOptions())
         for variant in variants:
-            keep = ~dropped_points(scan, set(variant.split("+")) - {"none"}, stuff_ids)
-            seg, _ = segment_scan(scan.subset(keep), model, SegmentOptions())
+            kinds = set(variant.split("+")) - {"none"}
+            keep = ~dropped_points(scan, kinds, stuff_ids, whole.semantic, model_stuff)
+            seg = whole if not kinds else segment_scan(scan.subset(keep), model, SegmentOptions())[0]
             instance = np.zeros(scan.num_points, np.int32)
             semantic = np.full(scan.num_points, -1, np.int64)
             score = np.zeros(scan.num_points, np.float32)
