@@ -29,6 +29,8 @@ for its own rows, other objects' rows, stuff rows and unlabelled rows. A low ``o
 limits the model; a low ``oracle masks`` recall says the cube score head does. The predicted and
 oracle-scores recalls are also split by the instance's size in the block (``--size-bins``, rows
 of the block). Every instance is a truth, whatever ``model.target_min_rows`` left out in training.
+``--drop stuff+unlabelled`` (or ``stuff``, ``unlabelled``, ``planes``) takes those points out of
+every scan before blocks are sampled (an oracle of the input, as ``clean_input_eval.py``).
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def main() -> None:
     ap.add_argument("--mask-thresholds", default="", help="e.g. 0.3,0.15: oracle-scores recall at these too")
     ap.add_argument("--size-bins", default="50,200,500,1000",
                     help="recall by instance size: bin edges in rows of the block")
+    ap.add_argument("--drop", default="", help="'+'-joined kinds of ground-truth points (stuff, unlabelled, planes) "
+                    "taken out of every scan before its blocks are sampled, as bench/clean_input_eval.py does")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     thresholds = [float(t) for t in args.mask_thresholds.split(",") if t]
@@ -92,6 +96,12 @@ def main() -> None:
     from icm3d_cli.model.targets import build_targets
     from icm3d_cli.pipeline.models import open_model
     from icm3d_cli.pipeline.train_data import training_scan
+
+    from clean_input_eval import dropped_points
+
+    drop = {k for k in args.drop.split("+") if k}
+    if drop - {"stuff", "unlabelled", "planes"}:
+        ap.error(f"--drop: unknown kind {sorted(drop - {'stuff', 'unlabelled', 'planes'})[0]!r} (kinds: stuff, unlabelled, planes)")
 
     torch.set_num_threads(1)
     model = open_model(args.model)
@@ -113,7 +123,11 @@ def main() -> None:
     pos_scores, top_neg_scores = [], []
     rng = np.random.default_rng(0)
     for ref in data.scenes_in(rooms):
-        scan = training_scan(ref.load(), data.stuff, False)
+        raw = ref.load()
+        if drop:
+            stuff_ids = [i for i, c in enumerate(data.class_names) if c in data.stuff]
+            raw = raw.subset(~dropped_points(raw, drop, stuff_ids))
+        scan = training_scan(raw, data.stuff, False)
         sampler = BlockSampler(scan, model.blocks, NO_AUGMENT)
         for _ in range(args.blocks):
             block = sampler.sample(rng)
