@@ -97,11 +97,11 @@ def main() -> None:
     from icm3d_cli.pipeline.models import open_model
     from icm3d_cli.pipeline.train_data import training_scan
 
-    from clean_input_eval import dropped_points
+    from clean_input_eval import KINDS, dropped_points
 
-    drop = {k for k in args.drop.split("+") if k}
-    if drop - {"stuff", "unlabelled", "planes"}:
-        ap.error(f"--drop: unknown kind {sorted(drop - {'stuff', 'unlabelled', 'planes'})[0]!r} (kinds: stuff, unlabelled, planes)")
+    drop, kinds = {k for k in args.drop.split("+") if k}, [k for k in KINDS if k != "predicted"]  # no first pass here
+    if drop - set(kinds):
+        ap.error(f"--drop: unknown kind {sorted(drop - set(kinds))[0]!r} (kinds: {', '.join(kinds)})")
 
     torch.set_num_threads(1)
     model = open_model(args.model)
@@ -109,6 +109,7 @@ def main() -> None:
         raise SystemExit("diagnose_blocks: only project-paradigm models have project maps to swap")
     data = open_dataset(args.data, seed=args.synthetic_seed)
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
+    stuff_ids = [i for i, c in enumerate(data.class_names) if c in data.stuff]
     settings = DecodeSettings.from_config(model.config)
     # every instance is a truth here, whatever the model's training targets dropped
     target_config = dataclasses.replace(model.config, target_min_rows=0)
@@ -125,7 +126,6 @@ def main() -> None:
     for ref in data.scenes_in(rooms):
         raw = ref.load()
         if drop:
-            stuff_ids = [i for i, c in enumerate(data.class_names) if c in data.stuff]
             raw = raw.subset(~dropped_points(raw, drop, stuff_ids))
         scan = training_scan(raw, data.stuff, False)
         sampler = BlockSampler(scan, model.blocks, NO_AUGMENT)
