@@ -222,6 +222,9 @@ def test_synthetic_spec_settings_reach_the_generator():
     cut = open_dataset("synthetic:indoor:1:partial_height=1,num_points=20000").scenes[0].load()
     np.testing.assert_array_equal(cut.xyz, generate_scan("indoor", 0, 0, num_points=20000, partial_height=1.0).xyz)
     assert cut.num_points < 20000
+    cluttered = open_dataset("synthetic:indoor:1:clutter=1.5,num_points=20000").scenes[0].load()
+    np.testing.assert_array_equal(cluttered.semantic, generate_scan("indoor", 0, 0, num_points=20000, clutter=1.5).semantic)
+    assert (cluttered.semantic < 0).any()
 
 
 @pytest.mark.parametrize(

@@ -198,9 +198,11 @@ def _inside_box(points: np.ndarray, corners: np.ndarray, margin: float) -> np.nd
     return inside
 
 
-@pytest.mark.parametrize("index", [1, 2])
-def test_room_objects_do_not_interpenetrate_and_some_touch(index):
-    scene = render("indoor", seed=9, index=index, sensor_config=SensorConfig(num_points=1000)).scene
+@pytest.mark.parametrize("index,options", [(1, {}), (2, {}), (2, {"clutter": 2.0})])
+def test_room_objects_do_not_interpenetrate_and_some_touch(index, options):
+    scene = render("indoor", seed=9, index=index, sensor_config=SensorConfig(num_points=1000), **options).scene
+    if options:
+        assert sum(o.cls is None for o in scene.objects) >= 5
     rng = np.random.default_rng(0)
     samples = [_surface_samples(o.mesh, 1000, rng) for o in scene.objects]
     points, owner = np.concatenate(samples), np.repeat(np.arange(len(samples)), 1000)
@@ -253,6 +255,52 @@ def test_matched_colours_share_a_colour_per_palette_and_zero_changes_nothing():
     assert np.ptp(np.stack([own("wood") for _ in range(8)]), axis=0).max() > 40
     with pytest.raises(ValueError, match="matched_colours"):
         RoomColours(rng, 1.5)
+
+
+def test_clutter_adds_unlabelled_instances_on_their_surfaces_and_zero_changes_nothing():
+    """``clutter``: objects of no class (semantic -1), each still an instance of its own, whose
+    points lie on their own surfaces; labelled objects keep their classes; 0 draws nothing."""
+    plain = render("indoor", seed=5, index=2, sensor_config=EXACT)
+    zero = render("indoor", seed=5, index=2, sensor_config=EXACT, clutter=0.0)
+    for name in ("xyz", "rgb", "semantic", "instance"):
+        np.testing.assert_array_equal(getattr(plain.scan, name), getattr(zero.scan, name))
+
+    rendered = render("indoor", seed=5, index=2, sensor_config=EXACT, clutter=2.0)
+    scan, scene = rendered.scan, rendered.scene
+    class_of = {name: i for i, name in enumerate(scene.class_names)}
+    unlabelled = [i for i, o in enumerate(scene.objects) if o.cls is None]
+    seen = [i for i in unlabelled if rendered.instance_of_object[i] > 0]
+    assert len(seen) >= 5
+    for i, obj in enumerate(scene.objects):
+        inst = rendered.instance_of_object[i]
+        if inst == 0:
+            continue
+        mine = scan.instance == inst
+        assert np.all(scan.semantic[mine] == (-1 if obj.cls is None else class_of[obj.cls]))
+        if obj.cls is None:
+            rs = o3d.t.geometry.RaycastingScene()
+            rs.add_triangles(obj.mesh.vertices.astype(np.float32), obj.mesh.triangles.astype(np.uint32))
+            assert rs.compute_distance(scan.xyz[mine]).numpy().max() < 2e-3
+    ids = np.unique(scan.instance)
+    np.testing.assert_array_equal(ids, np.arange(1, len(ids) + 1))
+    assert 0 < (scan.semantic < 0).mean() < 0.5
+
+
+def test_blob_mesh_stands_on_the_floor_at_its_size():
+    from icm3d_cli.data.clutter import blob_mesh
+
+    mesh = blob_mesh(np.random.default_rng(3), radius=0.2, height=0.15)
+    lo, hi = mesh.bounds
+    np.testing.assert_allclose([lo[2], hi[2]], [0.0, 0.15], atol=1e-9)
+    np.testing.assert_allclose(hi[:2] - lo[:2], [0.4, 0.4], atol=1e-9)
+    np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, [0.0, 0.0], atol=1e-9)
+    # closed: every ray from a point inside leaves through the surface
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(mesh.vertices.astype(np.float32), mesh.triangles.astype(np.uint32))
+    directions = np.random.default_rng(0).normal(size=(500, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    rays = np.c_[np.tile([0.0, 0.0, 0.075], (500, 1)), directions].astype(np.float32)
+    assert np.isfinite(rs.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()).all()
 
 
 def test_partial_height_cuts_a_scan_at_a_height_varying_over_the_room_and_zero_changes_nothing():

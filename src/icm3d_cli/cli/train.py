@@ -13,7 +13,7 @@ from icm3d_cli.cli.console import info, report_errors, settings, stderr
 
 
 def train(
-    data: Annotated[str | None, typer.Option("--data", help="Training data: synthetic:indoor[:N[:furniture_per_m2=F,matched_colours=P,partial_height=P,num_points=K]], synthetic:tabletop[:N], scannet:PATH, s3dis:PATH, folder:PATH (overrides data.train).")] = None,
+    data: Annotated[str | None, typer.Option("--data", help="Training data: synthetic:indoor[:N[:furniture_per_m2=F,matched_colours=P,partial_height=P,clutter=C,num_points=K]], synthetic:tabletop[:N], scannet:PATH, s3dis:PATH, folder:PATH (overrides data.train).")] = None,
     out: Annotated[Path, typer.Option("-o", "--out", help="Run folder: config.toml, metrics.jsonl, curves.png, checkpoints/{last,best}.")] = Path("runs/train"),
     val: Annotated[str | None, typer.Option("--val", help="Validation data spec (default: rooms held out of --data).")] = None,
     config: Annotated[Path | None, typer.Option("-c", "--config", help="TOML config (see configs/); --set and the options here override it.")] = None,

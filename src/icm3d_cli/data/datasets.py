@@ -106,7 +106,8 @@ def split_by_room(dataset: Dataset, val_fraction: float = 0.2, seed: int = 0, va
 
 # generator settings a synthetic spec may carry (``:KEY=VALUE,...``), per kind, with their type
 SYNTHETIC_OPTIONS: dict[str, dict[str, type]] = {
-    "indoor": {"furniture_per_m2": float, "matched_colours": float, "partial_height": float, "num_points": int},
+    "indoor": {"furniture_per_m2": float, "matched_colours": float, "partial_height": float, "num_points": int,
+               "clutter": float},
     "tabletop": {"num_points": int},
 }
 

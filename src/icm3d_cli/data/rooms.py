@@ -16,6 +16,7 @@ import numpy as np
 from icm3d_cli.data import footprints as fp
 from icm3d_cli.data import furniture as fu
 from icm3d_cli.data.classes import INDOOR_CLASSES
+from icm3d_cli.data.clutter import place_clutter
 from icm3d_cli.data.meshes import Mesh, box, box_between, merge
 from icm3d_cli.data.scene import Placed, Placer, SceneObject, SyntheticScene, Viewpoint, footprint, jitter_colour, place
 
@@ -349,27 +350,38 @@ def place_small_objects(rng: np.random.Generator, host: Placed) -> list[tuple[fu
     return out
 
 
+def wall_rect(rng: np.random.Generator, room: Room, openings: list[Opening], width: tuple[float, float],
+              height: tuple[float, float], depth: float, centre_z: tuple[float, float]) -> tuple[np.ndarray, float, float, Mesh] | None:
+    """A board ``depth`` thick on a random stretch of wall clear of openings (size and centre height
+    drawn from the ranges): its footprint, bottom, top and mesh; None when the draw does not fit."""
+    wall = int(rng.integers(4))
+    w, h = rng.uniform(*width), rng.uniform(*height)
+    length = room.length(wall)
+    if w > length - 0.4:
+        return None
+    s0 = rng.uniform(0.2, length - 0.2 - w)
+    z0 = rng.uniform(*centre_z) - h / 2
+    if z0 + h > room.height - 0.1 or any(o.wall == wall and s0 < o.s1 + 0.1 and s0 + w > o.s0 - 0.1 for o in openings):
+        return None
+    a, b = room.point(wall, s0, -depth), room.point(wall, s0 + w, 0.0)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    return poly, float(z0), float(z0 + h), room.wall_box(wall, s0, s0 + w, -depth, 0.0, z0, z0 + h)
+
+
 def _wall_items(rng: np.random.Generator, room: Room, openings: list[Opening], placer: Placer) -> list[Mesh]:
     """Pictures hung on free stretches of wall, above whatever furniture stands there."""
     out = []
     for _ in range(int(rng.integers(0, 4))):
         for _ in range(10):
-            wall = int(rng.integers(4))
-            w, h = rng.uniform(0.3, 1.2), rng.uniform(0.3, 0.9)
-            length = room.length(wall)
-            if w > length - 0.4:
+            slot = wall_rect(rng, room, openings, (0.3, 1.2), (0.3, 0.9), 0.025, (1.1, 1.8))
+            if slot is None:
                 continue
-            s0 = rng.uniform(0.2, length - 0.2 - w)
-            z0 = rng.uniform(1.1, 1.8) - h / 2
-            if z0 + h > room.height - 0.1 or any(o.wall == wall and s0 < o.s1 + 0.1 and s0 + w > o.s0 - 0.1 for o in openings):
+            poly, z0, z1, mesh = slot
+            if not placer.free(poly, z0, z1):
                 continue
-            a, b = room.point(wall, s0, -0.025), room.point(wall, s0 + w, 0.0)
-            lo, hi = np.minimum(a, b), np.maximum(a, b)
-            poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-            if not placer.free(poly, z0, z0 + h):
-                continue
-            placer.add(Placed(poly, z0, z0 + h))
-            out.append(room.wall_box(wall, s0, s0 + w, -0.025, 0.0, z0, z0 + h))
+            placer.add(Placed(poly, z0, z1))
+            out.append(mesh)
             break
     return out
 
@@ -396,11 +408,14 @@ def indoor_scene(
     curtain_probability: float = 0.35,
     theme: str | None = None,
     matched_colours: float = 0.0,
+    clutter: float = 0.0,
 ) -> SyntheticScene:
     """A random furnished room (see the module docstring for the frame and the labelling).
     ``theme`` (office, living, bedroom, kitchen, bathroom) is drawn by THEMES' probabilities
     unless given. ``matched_colours``: see :class:`RoomColours` (0, the default, gives every
-    object a colour of its own)."""
+    object a colour of its own). ``clutter``: unlabelled objects per m² of floor
+    (:mod:`clutter`; class None, semantic -1), drawn after everything else, so 0 (the default)
+    draws nothing and leaves the room as it was."""
     names = list(THEMES)
     if theme is None:
         theme = names[int(rng.choice(len(names), p=np.array([THEMES[n].probability for n in names])))]
@@ -441,5 +456,12 @@ def indoor_scene(
             objects.append(SceneObject(small.cls, place(small, yaw, centre, z), colour(MATERIAL[small.cls])))
     for mesh in _wall_items(rng, room, openings, placer):
         objects.append(SceneObject("picture", mesh, colour("picture")))
+    if clutter > 0:
+        objects += place_clutter(
+            rng, room, placer, keep_out, furniture, int(rng.poisson(clutter * w * d)), colour,
+            wall_slot=lambda r, part: _try_wall(r, room, part),
+            touch_slot=lambda r, anchor, part: _try_touch(r, anchor, part, face=False),
+            wall_panel=lambda r: wall_rect(r, room, openings, (0.4, 1.4), (0.3, 1.0), float(r.uniform(0.02, 0.08)), (0.8, 1.8)),
+        )
     viewpoints = _scanner_positions(rng, room, placer, int(rng.integers(num_poses[0], num_poses[1] + 1)))
     return SyntheticScene("indoor", INDOOR_CLASSES, objects, viewpoints)

@@ -19,7 +19,7 @@ from icm3d_cli.data.meshes import Mesh
 
 @dataclass
 class SceneObject:
-    cls: str
+    cls: str | None  # None: an object of no listed class (semantic -1, still an instance)
     mesh: Mesh
     colour: np.ndarray  # (3,) float64 base colour, 0..255
 

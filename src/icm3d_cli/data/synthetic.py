@@ -126,7 +126,7 @@ def scan_scene(scene: SyntheticScene, rng: np.random.Generator, config: SensorCo
         xyz, mesh_index, rgb = xyz[keep], mesh_index[keep], None if rgb is None else rgb[keep]
 
     class_index = {name: i for i, name in enumerate(scene.class_names)}
-    object_class = np.array([class_index[o.cls] for o in scene.objects], dtype=np.int32)
+    object_class = np.array([-1 if o.cls is None else class_index[o.cls] for o in scene.objects], dtype=np.int32)
     present = np.zeros(len(scene.objects), dtype=bool)  # objects with no point are no instance
     present[mesh_index] = True
     instance_of_object = np.where(present, np.cumsum(present), 0).astype(np.int32)
