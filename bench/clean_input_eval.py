@@ -5,7 +5,9 @@
 
 An oracle of the input, not of the output (``bench/stuff_diagnosis.py`` takes such points out of
 the predicted instances afterwards): for each ``--drop`` variant, every scan loses those points
-(``stuff``: the dataset's stuff classes, e.g. wall and floor; ``unlabelled``: semantic -1;
+(``stuff``: the dataset's stuff classes, e.g. wall and floor; ``wall``, ``floor``: one of them;
+``unlabelled``: semantic -1; ``low``: every point within 6 cm above the scan's 1st percentile
+of height, a floor found without ground truth;
 ``planes``: the large planes of the classical baseline, found without ground truth;
 ``predicted``: the points the model itself calls wall, floor or ceiling on a first pass over the
 whole scan, also without ground truth), is
@@ -35,7 +37,8 @@ from icm3d_cli.pipeline.models import open_model  # noqa: E402
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan  # noqa: E402
 from icm3d_cli.scan import Scan  # noqa: E402
 
-KINDS = ("stuff", "unlabelled", "planes", "predicted")
+KINDS = ("stuff", "wall", "floor", "unlabelled", "low", "planes", "predicted")
+LOW_BAND = 0.06  # metres above the 1st percentile of z that ``low`` takes for floor
 MODEL_STUFF = ("wall", "floor", "ceiling")
 
 
@@ -48,8 +51,14 @@ def dropped_points(scan: Scan, kinds: set[str], stuff_ids: list[int], first_pass
         drop |= np.isin(first_pass, model_stuff)
     if "stuff" in kinds:
         drop |= np.isin(scan.semantic, stuff_ids)
+    for name in ("wall", "floor"):
+        if name in kinds and scan.class_names is not None and name in scan.class_names:
+            drop |= scan.semantic == scan.class_names.index(name)
     if "unlabelled" in kinds:
         drop |= scan.semantic < 0
+    if "low" in kinds:
+        z = scan.xyz[:, 2]
+        drop |= z < np.percentile(z, 1) + LOW_BAND
     if "planes" in kinds:
         drop |= remove_planes(scan.local_xyz().astype(np.float64), ClassicalSettings())
     return drop

@@ -1,8 +1,9 @@
 """Unlabelled clutter for synthetic rooms: things a real room holds that no class list names.
 
-ScanNet's scans are a fifth unlabelled (over the 17 scans in ``../shared/data``: 8 % of the points
-unannotated, 4 % "otherprop", then blinds, other structure, ceiling, television, pillow, night
-stand, shelves, lamp ...), and much of it lies against walls and furniture. The generator's own
+ScanNet's scans are a fifth unlabelled for its 20 classes (``bench/unlabelled_classes.py`` on the
+17 scans in ``../shared/data``: 8 % of the points unannotated, 4 % "otherprop", then blinds,
+other structure, ceiling, television, pillow, night stand, shelves, lamp ...), and much of it
+lies against walls and furniture. The generator's own
 rooms label every object, so a model trained on them has never seen an object it should keep
 apart from its neighbours without knowing its class. This module adds such objects:
 
