@@ -22,6 +22,7 @@ nothing interpenetrates.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from icm3d_cli.data import footprints as fp
 from icm3d_cli.data.furniture import Part
 from icm3d_cli.data.meshes import Mesh, box, lathe, merge
 from icm3d_cli.data.scene import Placed, Placer, SceneObject, footprint, place
+
+if TYPE_CHECKING:
+    from icm3d_cli.data.rooms import Room
 
 KINDS = ("pile", "stack", "panel", "top")
 KIND_WEIGHTS = (0.4, 0.25, 0.2, 0.15)
@@ -93,7 +97,7 @@ def top_item(rng: np.random.Generator, clearance: float, half: float) -> Part | 
 
 def place_clutter(
     rng: np.random.Generator,
-    room,
+    room: Room,
     placer: Placer,
     keep_out: list[tuple[np.ndarray, float]],
     furniture: list[Placed],

@@ -449,14 +449,18 @@ def indoor_scene(
                 placer.add(Placed(poly, 0.0, top))
     count = max(3, int(rng.poisson(furniture_per_m2 * w * d)))
     furniture = place_furniture(rng, room, placer, keep_out, kind, count)
+    on_supports: list[Placed] = []  # small objects, kept apart by their own placer per support
     for item in furniture:
         assert item.part is not None
         objects.append(SceneObject(item.part.cls, place(item.part, item.yaw, item.centre), colour(MATERIAL[item.part.cls])))
         for small, yaw, centre, z in place_small_objects(rng, item):
             objects.append(SceneObject(small.cls, place(small, yaw, centre, z), colour(MATERIAL[small.cls])))
+            on_supports.append(Placed(footprint(small, yaw, centre), z, z + small.height))
     for mesh in _wall_items(rng, room, openings, placer):
         objects.append(SceneObject("picture", mesh, colour("picture")))
     if clutter > 0:
+        for p in on_supports:  # so clutter put on a support keeps clear of them
+            placer.add(p)
         objects += place_clutter(
             rng, room, placer, keep_out, furniture, int(rng.poisson(clutter * w * d)), colour,
             wall_slot=lambda r, part: _try_wall(r, room, part),
