@@ -36,6 +36,25 @@ def test_synth_is_deterministic_and_refuses_overwrite(tmp_path):
     assert again.exit_code == 2 and "--overwrite" in again.stderr
 
 
+def test_synth_settings_reach_the_generator_and_are_checked(tmp_path):
+    from icm3d_cli.data.synthetic import generate_scan
+
+    out = tmp_path / "cluttered"
+    result = runner.invoke(app, ["synth", "indoor", "-o", str(out), "--points", "20000", "--settings", "furniture_per_m2=1,clutter=1.5"])
+    assert result.exit_code == 0, result.stderr
+    vertex = PlyData.read(str(out / "indoor-s0-0000.ply"))["vertex"].data
+    expected = generate_scan("indoor", 0, 0, num_points=20000, furniture_per_m2=1.0, clutter=1.5)
+    np.testing.assert_array_equal(vertex["semantic"], expected.semantic)
+    np.testing.assert_array_equal(vertex["instance"], expected.instance)
+    assert (vertex["semantic"] == -1).any()
+    for bad, named in (("clutter=lots", "clutter"), ("wobble=1", "wobble"), ("partial_height=2", "partial_height")):
+        result = runner.invoke(app, ["synth", "indoor", "-o", str(tmp_path / "x"), "--settings", bad])
+        assert result.exit_code == 2 and named in result.stderr, result.stderr
+    both = runner.invoke(app, ["synth", "indoor", "-o", str(tmp_path / "y"), "--points", "100", "--settings", "num_points=100"])
+    assert both.exit_code == 2 and "--points" in both.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
 def test_synth_unknown_kind(tmp_path):
     result = runner.invoke(app, ["synth", "forest", "-o", str(tmp_path)])
     assert result.exit_code == 2 and "forest" in result.stderr

@@ -19,14 +19,17 @@ def synth(
     points: Annotated[int | None, typer.Option("--points", help="Points per scan (default: the sensor's).")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write ASCII PLY.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing files.")] = False,
+    settings: Annotated[str, typer.Option("--settings", help="Generator settings KEY=VALUE,... as in a synthetic dataset spec (indoor: furniture_per_m2, matched_colours, partial_height, clutter).")] = "",
 ) -> None:
     """Write labelled synthetic scans: OUT/KIND-sSEED-INDEX.ply and OUT/classes.txt.
 
     Each PLY holds x, y, z, red, green, blue and the ground-truth labels instance (int32, 0 = none)
-    and semantic (int32, index into classes.txt), as `icm3d train --data folder:OUT` and
-    `icm3d evaluate --gt` read them.
+    and semantic (int32, index into classes.txt, -1 for the objects of no class that
+    `--settings clutter=C` adds), as `icm3d train --data folder:OUT` and `icm3d evaluate --gt`
+    read them.
     """
     with report_errors():
+        from icm3d_cli.data.datasets import synthetic_settings
         from icm3d_cli.data.synthetic import KINDS, generate_scans
         from icm3d_cli.errors import UsageError
         from icm3d_cli.io import write_scan
@@ -38,11 +41,16 @@ def synth(
             raise UsageError("--count must be at least 1 and --start at least 0")
         if points is not None and points < 1:
             raise UsageError(f"--points must be at least 1, got {points}")
+        options = synthetic_settings(kind, settings, f"--settings {settings!r}")
+        if points is not None:
+            if "num_points" in options:
+                raise UsageError("give the number of points once: --points or num_points in --settings")
+            options["num_points"] = points
         from icm3d_cli.io.atomic import check_out_dir
 
         check_out_dir(out_dir)
         class_names: list[str] | None = None
-        for offset, scan in enumerate(generate_scans(kind, count, seed=seed, start=start, num_points=points)):
+        for offset, scan in enumerate(generate_scans(kind, count, seed=seed, start=start, **options)):
             path = out_dir / f"{kind}-s{seed}-{start + offset:04d}.ply"
             write_scan(path, scan, overwrite=overwrite, ascii=ascii)
             class_names = scan.class_names

@@ -112,22 +112,24 @@ SYNTHETIC_OPTIONS: dict[str, dict[str, type]] = {
 }
 
 
-def _synthetic_options(kind: str, text: str, spec: str) -> dict[str, float | int]:
+def synthetic_settings(kind: str, text: str, where: str) -> dict[str, float | int]:
+    """Generator settings ``KEY=VALUE,...`` for ``kind`` (keys and types from SYNTHETIC_OPTIONS),
+    checked; ``where`` names their source in error messages (a dataset spec, a CLI option)."""
     allowed = SYNTHETIC_OPTIONS[kind]
     options: dict[str, float | int] = {}
     for item in filter(None, text.split(",")):
         key, sep, value = item.partition("=")
         if not sep or key not in allowed:
-            raise UsageError(f"dataset spec {spec!r}: unknown synthetic {kind} setting {item!r} "
+            raise UsageError(f"{where}: unknown synthetic {kind} setting {item!r} "
                              f"(known: {', '.join(f'{k}=VALUE' for k in allowed)})")
         try:
             number = allowed[key](value)
         except ValueError:
-            raise UsageError(f"dataset spec {spec!r}: {key} must be a {allowed[key].__name__}, got {value!r}") from None
+            raise UsageError(f"{where}: {key} must be a {allowed[key].__name__}, got {value!r}") from None
         if not number >= 0 or (key == "num_points" and number < 1):
-            raise UsageError(f"dataset spec {spec!r}: {key} must be positive, got {value!r}")
+            raise UsageError(f"{where}: {key} must be positive, got {value!r}")
         if key in ("matched_colours", "partial_height") and number > 1:
-            raise UsageError(f"dataset spec {spec!r}: {key} is a probability, in [0, 1]; got {value!r}")
+            raise UsageError(f"{where}: {key} is a probability, in [0, 1]; got {value!r}")
         options[key] = number
     return options
 
@@ -144,7 +146,7 @@ def _synthetic(argument: str, spec: str, seed: int) -> Dataset:
         if not count_text.isdigit() or int(count_text) < 1:
             raise UsageError(f"dataset spec {spec!r}: the scan count must be a positive integer, got {count_text!r}")
         count = int(count_text)
-    options = _synthetic_options(kind, options_text, spec)
+    options = synthetic_settings(kind, options_text, f"dataset spec {spec!r}")
     scenes = tuple(
         SceneRef(f"synthetic-{kind}-{seed}-{i:05d}", f"synthetic-{kind}-{seed}-{i:05d}", partial(generate_scan, kind, seed, i, **options))
         for i in range(count)
