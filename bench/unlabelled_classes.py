@@ -21,9 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from icm3d_cli.data.classes import SCANNET20_NYU40_IDS
 from icm3d_cli.data.datasets import open_dataset
-
-SCANNET20_NYU40 = {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39}
 
 
 def main() -> None:
@@ -68,7 +67,7 @@ def nyu40_breakdown(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     for f in files:
         nyu = np.load(f).astype(np.int64)
         total += len(nyu)
-        ids, n = np.unique(nyu[~np.isin(nyu, list(SCANNET20_NYU40))], return_counts=True)
+        ids, n = np.unique(nyu[~np.isin(nyu, SCANNET20_NYU40_IDS)], return_counts=True)
         counts.update(dict(zip(ids.tolist(), n.tolist())))
     print(f"{len(files)} scans, {total} points; unlabelled for ScanNet-20: {sum(counts.values()) / total:.3f} of all points")
     for nyu_id, n in counts.most_common(args.top):
