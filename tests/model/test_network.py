@@ -47,6 +47,7 @@ CONFIGS = {
     "pointnet2-flatten": lambda: small_pointnet2(num_cubes=8, paradigm="flatten"),
     "pointnet-project": lambda: small_pointnet(num_cubes=8),
     "pointnet2-nocoords": lambda: small_pointnet2(num_cubes=8, score_cube_coords=False),
+    "pointnet2-centroid": lambda: small_pointnet2(num_cubes=8, project_head="centroid"),
 }
 
 
@@ -57,7 +58,7 @@ def test_fused_forward_matches_textbook_forward(name):
     with torch.no_grad():
         fast = net(feats, nb)
         slow = forward_naive(net, feats, nb)
-    for field in ("score_logits", "sem_logits", "proj_logits", "flat_logits"):
+    for field in ("score_logits", "sem_logits", "proj_logits", "flat_logits", "offset", "objectness"):
         a, b = getattr(fast, field), getattr(slow, field)
         assert (a is None) == (b is None)
         if a is not None:
@@ -110,7 +111,7 @@ def test_grouped_linear_is_block_diagonal_and_stays_so():
     torch.testing.assert_close(layer(x2)[:, 5:], layer(x.detach())[:, 5:])
 
 
-@pytest.mark.parametrize("name", ["pointnet2-project", "pointnet2-flatten", "pointnet-project"])
+@pytest.mark.parametrize("name", ["pointnet2-project", "pointnet2-flatten", "pointnet-project", "pointnet2-centroid"])
 def test_folded_batchnorm_matches_unfolded(name):
     net, feats, nb = _setup(CONFIGS[name]())
     folded = fold_batchnorm(net)
@@ -122,8 +123,9 @@ def test_folded_batchnorm_matches_unfolded(name):
             torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=1e-4, atol=1e-5)
 
 
-def test_bf16_paths_are_close_to_fp32():
-    net, feats, nb = _setup(CONFIGS["pointnet2-project"]())
+@pytest.mark.parametrize("name", ["pointnet2-project", "pointnet2-centroid"])
+def test_bf16_paths_are_close_to_fp32(name):
+    net, feats, nb = _setup(CONFIGS[name]())
     ref = infer(net, feats, nb)
     auto = infer(net, feats, nb, precision="bf16")
     pure = infer(to_inference(net, dtype=torch.bfloat16), feats, nb)

@@ -22,6 +22,10 @@ BACKBONE_NAMES = ("pointnet2", "pointnet")
 PARADIGMS = ("project", "flatten", "embed")  # embed: the ASIS-style baseline (see model.cluster)
 NMS_KINDS = ("greedy", "matrix")
 NORMS = ("batch", "block")  # model.layers: BatchNorm, or each block by its own statistics
+# project-paradigm category heads (model.heads): "mlp", the paper's (three branches of 32-channel
+# layers, Ns sigmoid outputs each); "centroid" (not in the paper): the same three Ns-wide maps
+# drawn from a predicted instance centre, half-width and objectness per point
+PROJECT_HEADS = ("mlp", "centroid")
 
 # The feature columns, in order, as data.blocks.BlockConfig.feature_names names them: block-local
 # x, y, z; rgb / 255; scan-local coordinates divided by the scan's extent (and, when a model asks
@@ -121,6 +125,7 @@ class ModelConfig:
     norm: str = "batch"
     # heads: hidden widths (the paper: three 32-channel layers for project, two for flatten)
     project_widths: tuple[int, ...] = (32, 32, 32)
+    project_head: str = "mlp"
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
     semantic_widths: tuple[int, ...] = (64,)
@@ -160,6 +165,10 @@ class ModelConfig:
             raise ConfigError(f"candidates: must be score or votes, got {self.candidates!r}")
         if self.nms not in NMS_KINDS:
             raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
+        if self.project_head not in PROJECT_HEADS:
+            raise ConfigError(f"project_head: must be one of {', '.join(PROJECT_HEADS)}, got {self.project_head!r}")
+        if self.project_head != "mlp" and self.paradigm != "project":
+            raise ConfigError(f"project_head: {self.project_head!r} needs paradigm = \"project\", got {self.paradigm!r}")
         if self.norm not in NORMS:
             raise ConfigError(f"norm: must be one of {', '.join(NORMS)}, got {self.norm!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",

@@ -2,6 +2,14 @@
 
 - :class:`ProjectHead`: three branches (x, y, z), each ``len(project_widths)`` hidden layers of
   32 channels and an ``Ns``-wide output, run as block-diagonal matmuls -> ``(B, N, 3, Ns)``.
+- :class:`CentroidProjectHead` (``project_head = "centroid"``, not in the paper): the same
+  ``(B, N, 3, Ns)`` maps, drawn instead of learnt column by column. A shared MLP gives each point an
+  offset to its instance's centre (metres), a half-width per axis (cubes) and an objectness logit;
+  the map of axis ``ax`` at column ``a`` is ``min(objectness, s * (half - |u - (a + 0.5)|))`` with
+  ``u`` the predicted centre in grid units (:func:`centre_map_logits`), i.e. a soft box of columns
+  around the centre, switched off for points of no instance. A point can then light only one run
+  of columns per axis, where the paper's head may light any set of them (on real scans the
+  synthetic-trained model lit most columns of most points: every mask a blob).
 - :class:`FlattenHead`: hidden layers then ``Ns^3`` outputs -> ``(B, N, Ns^3)`` (comparison only).
 - :class:`CubeScoreHead`: the mean of the features of the ``Kc`` nearest points of each cube centre
   (``embedding_bag(mode="mean")`` over ``Neighbourhoods.cube_idx``, never a ``(cubes, Kc, F)``
@@ -26,6 +34,8 @@ from .grid import normalised_cube_coords
 from .layers import GroupedLinearBN, LinearBN, mlp, run
 
 SCORE_PRIOR = 0.01
+CENTROID_SHARPNESS = 4.0  # logit change per cube of distance at the edge of a centroid head's box
+MIN_HALF_WIDTH = 0.5  # cubes: the box of a centroid head always spans at least one column
 
 
 class ProjectHead(nn.Module):
@@ -40,6 +50,46 @@ class ProjectHead(nn.Module):
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         b, n, _ = feats.shape
         return run(self.layers, feats).view(b, n, 3, self.num_cubes)
+
+
+def centre_map_logits(centre: torch.Tensor, half: torch.Tensor, objectness: torch.Tensor, num_cubes: int,
+                      sharpness: float = CENTROID_SHARPNESS) -> torch.Tensor:
+    """Project-map logits ``(..., 3, Ns)`` of points with predicted centres ``centre (..., 3)`` in
+    grid units (cube ``a`` spans ``[a, a + 1)``), box half-widths ``half (..., 3)`` (cubes) and
+    objectness logits ``objectness (..., 1)``: ``min(objectness, sharpness * (half - |centre - (a +
+    0.5)|))``. The sigmoid of a minimum is the minimum of the sigmoids: a column is on where the
+    point is an object's *and* the column lies within ``half`` of its centre (so ``centre = (lo +
+    hi + 1) / 2`` and ``half = (hi - lo + 1) / 2`` light exactly columns ``lo..hi``)."""
+    columns = torch.arange(num_cubes, device=centre.device, dtype=centre.dtype) + 0.5
+    box = sharpness * (half.unsqueeze(-1) - (centre.unsqueeze(-1) - columns).abs())
+    return torch.minimum(box, objectness.unsqueeze(-1))
+
+
+class CentroidProjectHead(nn.Module):
+    """``(feats (B, N, F), nb)`` -> ``(proj_logits (B, N, 3, Ns), offset (B, N, 3), objectness (B, N, 1))``.
+
+    ``offset`` is in the block's coordinates (metres): ``nb.xyz + offset`` is the predicted centre
+    of the point's instance, put on the block's cube grid (``nb.grid_min``, ``nb.cube_size``); the
+    maps are computed in float32 whatever the precision of the layers."""
+
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch") -> None:
+        super().__init__()
+        self.num_cubes = num_cubes
+        self.layers = mlp(in_channels, widths, norm=norm)
+        self.layers.append(LinearBN(widths[-1], 7, bn=False, relu=False))  # offset 3, half-width 3, objectness 1
+        with torch.no_grad():  # start at offset 0 and a box of one cube either side
+            last = self.layers[-1].linear
+            last.weight[:3].mul_(0.1)
+            last.bias[:3].zero_()
+            last.bias[3:6].fill_(math.log(math.expm1(1.0 - MIN_HALF_WIDTH)))
+            last.bias[6].zero_()
+
+    def forward(self, feats: torch.Tensor, nb) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = run(self.layers, feats).float()
+        offset, objectness = out[..., :3], out[..., 6:7]
+        half = F.softplus(out[..., 3:6]) + MIN_HALF_WIDTH
+        centre = (nb.xyz.float() + offset - nb.grid_min.float()[:, None, :]) / nb.cube_size.float()[:, None, :]
+        return centre_map_logits(centre, half, objectness, self.num_cubes), offset, objectness
 
 
 class FlattenHead(nn.Module):
@@ -126,10 +176,21 @@ class EmbedHead(SemanticHead):
     """The same per-point MLP, with ``embed_dim`` outputs that are embeddings, not class logits."""
 
 
+def run_category_head(head: nn.Module, feats: torch.Tensor, nb) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``(category tensor, extras)``: the head's main output, and for the centroid head its
+    ``offset`` and ``objectness`` (which only the losses read)."""
+    if isinstance(head, CentroidProjectHead):
+        proj, offset, objectness = head(feats, nb)
+        return proj, {"offset": offset, "objectness": objectness}
+    return head(feats), {}
+
+
 def build_category_head(config: ModelConfig) -> nn.Module:
     """The instance head of the paradigm: project, flatten, or the embedding of the baseline."""
     if config.paradigm == "embed":
         return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
+    if config.paradigm == "project" and config.project_head == "centroid":
+        return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)

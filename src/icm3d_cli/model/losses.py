@@ -16,6 +16,13 @@
   columns of most points (``bench/diagnose_blocks.py``), which makes every mask a blob. Logged as
   ``category_bce`` when its weight is above 0. Tried at weight 1 (docs/BENCHMARKS.md,
   "Diagnosis"): fewer columns lit, masks no better separated.
+- ``L_offset`` and ``L_obj`` (the centroid head only, ``project_head = "centroid"``; weights
+  ``offset`` and ``objectness``): the L1 distance (metres, summed over x, y, z) between each
+  instance point's predicted and true offset to its instance's centroid, mean over the instance
+  points of the batch (PointGroup's offset loss without its direction term), and the binary
+  cross-entropy of the objectness logit against "the point is in an instance", mean over points.
+  Dice trains the drawn maps only where a box edge lies near a positive column; the offset loss
+  gives every instance point a dense target from the first step.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
   ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
   ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
@@ -45,6 +52,9 @@ class LossWeights:
     semantic: float = 1.0
     score_pos_weight: float = 1.0
     category_bce: float = 0.0
+    # the centroid head's extra terms (ignored by the other heads)
+    offset: float = 1.0
+    objectness: float = 1.0
     # embed baseline: margins of the discriminative loss (ASIS: 0.5 and 1.5) and its regulariser
     delta_v: float = 0.5
     delta_d: float = 1.5
@@ -101,7 +111,8 @@ def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets,
 
 def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
     """Loss terms of a batch: ``{"score", "category", "semantic", "total"}`` (scalars, float32),
-    plus ``"category_bce"`` when ``weights.category_bce > 0`` (project paradigm).
+    plus ``"category_bce"`` when ``weights.category_bce > 0`` (project paradigm) and ``"offset"``,
+    ``"objectness"`` for the centroid head.
 
     ``targets[b]`` belongs to block ``b`` of ``outputs``; targets must be on the outputs' device.
     """
@@ -130,4 +141,19 @@ def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights
             F.binary_cross_entropy_with_logits(outputs.proj_logits[b].float(), t.proj) for b, t in enumerate(targets)
         ]).mean()
         total = total + weights.category_bce * terms["category_bce"]
+    if outputs.offset is not None:
+        terms["offset"], terms["objectness"] = centroid_losses(outputs, targets)
+        total = total + weights.offset * terms["offset"] + weights.objectness * terms["objectness"]
     return {**terms, "total": total}
+
+
+def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L_offset, L_obj)`` of the centroid head (module docstring)."""
+    offset = outputs.offset.float()
+    in_instance = torch.stack([t.instance > 0 for t in targets])  # (B, N)
+    true_offset = torch.stack([t.offset for t in targets])
+    error = (offset - true_offset).abs().sum(-1)
+    count = in_instance.sum()
+    l_offset = (error * in_instance).sum() / count.clamp(min=1)
+    l_obj = F.binary_cross_entropy_with_logits(outputs.objectness.float().squeeze(-1), in_instance.float())
+    return l_offset, l_obj

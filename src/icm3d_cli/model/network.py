@@ -14,7 +14,7 @@ from torch import nn
 
 from .backbones import build_backbone
 from .config import ModelConfig
-from .heads import CubeScoreHead, SemanticHead, build_category_head
+from .heads import CubeScoreHead, SemanticHead, build_category_head, run_category_head
 from .neighbours import Neighbourhoods
 
 PRECISIONS = ("fp32", "bf16")
@@ -29,6 +29,9 @@ class NetworkOutputs:
     - ``proj_logits (B, N, 3, Ns)`` (project paradigm, else ``None``): axis ``0/1/2`` = x/y/z.
     - ``flat_logits (B, N, Ns^3)`` (flatten paradigm, else ``None``): column ``a*Ns^2 + b*Ns + c``.
     - ``embed (B, N, embed_dim)`` (embed baseline, else ``None``): per-point embeddings.
+    - ``offset (B, N, 3)`` and ``objectness (B, N, 1)`` (``project_head = "centroid"``, else
+      ``None``): each point's predicted offset to its instance's centre (metres) and the logit of
+      its being in an instance; the losses read them, the decoder only ``proj_logits``.
     """
 
     sem_logits: torch.Tensor
@@ -36,6 +39,8 @@ class NetworkOutputs:
     proj_logits: torch.Tensor | None = None
     flat_logits: torch.Tensor | None = None
     embed: torch.Tensor | None = None
+    offset: torch.Tensor | None = None
+    objectness: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -79,19 +84,22 @@ class ICM3DNetwork(nn.Module):
 
     def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
         feats = self.backbone(features, nb)
-        return outputs_of(self.paradigm, self.category(feats), self.semantic(feats),
-                          None if self.score is None else self.score(feats, nb.cube_idx))
+        category, extras = run_category_head(self.category, feats, nb)
+        return outputs_of(self.paradigm, category, self.semantic(feats),
+                          None if self.score is None else self.score(feats, nb.cube_idx), **extras)
 
 
 def outputs_of(paradigm: str, category: torch.Tensor, sem_logits: torch.Tensor,
-               score_logits: torch.Tensor | None) -> NetworkOutputs:
-    """The heads' tensors under the names of their paradigm."""
+               score_logits: torch.Tensor | None, **extras: torch.Tensor) -> NetworkOutputs:
+    """The heads' tensors under the names of their paradigm (``extras``: ``offset``,
+    ``objectness`` of the centroid head)."""
     return NetworkOutputs(
         sem_logits=sem_logits,
         score_logits=score_logits,
         proj_logits=category if paradigm == "project" else None,
         flat_logits=category if paradigm == "flatten" else None,
         embed=category if paradigm == "embed" else None,
+        **extras,
     )
 
 

@@ -13,7 +13,7 @@ import torch
 from .backbones import FeaturePropagation, PointNet2Backbone, PointNetBackbone, SetAbstraction
 from .config import ModelConfig
 from .grid import cube_centres, cube_grid
-from .heads import CubeScoreHead
+from .heads import CubeScoreHead, run_category_head
 from .layers import run
 from .network import ICM3DNetwork, NetworkOutputs, outputs_of
 from .neighbours import Neighbourhoods
@@ -136,4 +136,5 @@ def forward_naive(network: ICM3DNetwork, features: torch.Tensor, nb: Neighbourho
     """The network's forward in textbook form (same parameters, same outputs up to rounding)."""
     feats = backbone_naive(network.backbone, features, nb)
     score = None if network.score is None else score_naive(network.score, feats, nb.cube_idx)
-    return outputs_of(network.paradigm, network.category(feats), network.semantic(feats), score)
+    category, extras = run_category_head(network.category, feats, nb)
+    return outputs_of(network.paradigm, category, network.semantic(feats), score, **extras)

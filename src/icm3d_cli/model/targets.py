@@ -18,6 +18,8 @@ Layouts (N points, K instances, Ns cubes per axis, P positive flat cubes):
   columns and their per-point targets; ``flat (N, Ns^3)`` only when asked (``with_flatten``).
 - ``score (Ns^3,)`` float32: 1 for every positive cube.
 - ``semantic (N,)`` int64 (-1 = ignored), ``instance (N,)`` int64 (0 = none).
+- ``offset (N, 3)`` float32: from each point to its instance's centroid (zero for points without
+  instance); what the centroid head (``project_head = "centroid"``) regresses.
 - per instance: ``instance_ids (K,)``, ``cube_lo / cube_hi (K, 3)`` int64, ``centroid (K, 3)``.
 """
 
@@ -41,6 +43,7 @@ class BlockTargets:
     score: torch.Tensor
     semantic: torch.Tensor
     instance: torch.Tensor
+    offset: torch.Tensor
     instance_ids: np.ndarray
     cube_lo: np.ndarray
     cube_hi: np.ndarray
@@ -112,6 +115,8 @@ def build_targets(xyz: np.ndarray, instance: np.ndarray, semantic: np.ndarray, c
     flat_cols = np.flatnonzero(score).astype(np.int64)
     ca, cb, cc = flat_cols // (ns * ns), (flat_cols // ns) % ns, flat_cols % ns
     flat_col_targets = proj[:, 0, ca] * proj[:, 1, cb] * proj[:, 2, cc]
+    offset = np.zeros((len(xyz), 3), np.float32)
+    offset[has] = centroid[inverse[has]] - xyz[has]
     flat = None
     if with_flatten:
         flat = torch.from_numpy(np.einsum("na,nb,nc->nabc", proj[:, 0], proj[:, 1], proj[:, 2]).reshape(len(xyz), ns ** 3))
@@ -123,6 +128,7 @@ def build_targets(xyz: np.ndarray, instance: np.ndarray, semantic: np.ndarray, c
         score=torch.from_numpy(score),
         semantic=torch.from_numpy(np.asarray(semantic).astype(np.int64)),
         instance=torch.from_numpy(instance),
+        offset=torch.from_numpy(offset),
         instance_ids=ids,
         cube_lo=lo,
         cube_hi=hi,

@@ -297,4 +297,4 @@ def _targets_to(t, device: torch.device):
     from dataclasses import replace
 
     return replace(t, **{k: getattr(t, k).to(device) for k in ("proj", "axis_positive", "flat_cols", "flat_col_targets",
-                                                                  "score", "semantic", "instance")})
+                                                                  "score", "semantic", "instance", "offset")})

@@ -1,0 +1,159 @@
+"""The centroid project head (``project_head = "centroid"``, not the paper's): its maps against a
+naive loop, its oracle (true centres give back the targets), its losses, config and fitting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from icm3d_cli.model.config import ConfigError, ModelConfig
+from icm3d_cli.model.decode import DecodeSettings, decode_block
+from icm3d_cli.model.heads import CENTROID_SHARPNESS, CentroidProjectHead, centre_map_logits
+from icm3d_cli.model.layers import run
+from icm3d_cli.model.losses import LossWeights, centroid_losses, compute_losses
+from icm3d_cli.model.network import NetworkOutputs, Predictions, build_network, infer
+from icm3d_cli.model.neighbours import compute_neighbourhoods
+from icm3d_cli.model.targets import build_targets
+
+from .conftest import fit_block, make_block, small_pointnet2
+
+
+def _naive_maps(centre: np.ndarray, half: np.ndarray, objectness: np.ndarray, ns: int, s: float) -> np.ndarray:
+    out = np.zeros((len(centre), 3, ns))
+    for i in range(len(centre)):
+        for ax in range(3):
+            for a in range(ns):
+                box = 1 / (1 + np.exp(-s * (half[i, ax] - abs(centre[i, ax] - (a + 0.5)))))
+                gate = 1 / (1 + np.exp(-objectness[i, 0]))
+                out[i, ax, a] = min(box, gate)
+    return out
+
+
+def test_centre_maps_match_naive_loop():
+    rng = np.random.default_rng(0)
+    centre = rng.uniform(-1, 9, (40, 3))
+    half = rng.uniform(0.5, 3, (40, 3))
+    objectness = rng.normal(0, 3, (40, 1))
+    logits = centre_map_logits(torch.from_numpy(centre), torch.from_numpy(half), torch.from_numpy(objectness), 8)
+    assert logits.shape == (40, 3, 8)
+    np.testing.assert_allclose(torch.sigmoid(logits).numpy(), _naive_maps(centre, half, objectness, 8, CENTROID_SHARPNESS),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_true_centres_give_back_the_project_targets():
+    """Oracle: each point's box centred on its instance's target range with the range's half-width,
+    objectness on for instance points and off otherwise, lights exactly the target columns; fed to
+    the decoder these maps give back every instance."""
+    config = small_pointnet2(num_cubes=10)
+    xyz, _, instance, semantic = make_block(n=1024, num_instances=4, seed=3)
+    t = build_targets(xyz, instance, semantic, config)
+    inverse = np.searchsorted(t.instance_ids, instance)
+    has = instance > 0
+    lo = np.where(has[:, None], t.cube_lo[np.minimum(inverse, len(t.instance_ids) - 1)], 0)
+    hi = np.where(has[:, None], t.cube_hi[np.minimum(inverse, len(t.instance_ids) - 1)], 0)
+    centre = torch.from_numpy((lo + hi + 1) / 2.0)
+    half = torch.from_numpy((hi - lo + 1) / 2.0)
+    objectness = torch.from_numpy(np.where(has, 20.0, -20.0)[:, None])
+    prob = torch.sigmoid(centre_map_logits(centre, half, objectness, 10))
+    np.testing.assert_array_equal((prob > 0.5).numpy(), t.proj.numpy() > 0.5)
+    sem = F.one_hot(torch.from_numpy(np.maximum(semantic, 0)).long(), config.num_classes).float()
+    pred = Predictions(sem_prob=sem, cube_score=t.score, proj=prob.float())
+    found = decode_block(pred, DecodeSettings.from_config(config))
+    assert len(found) == len(t.instance_ids)
+    for k in t.instance_ids:
+        gt = set(np.flatnonzero(instance == k).tolist())
+        assert max(len(gt & set(f.points.tolist())) / len(gt | set(f.points.tolist())) for f in found) >= 0.99
+
+
+def test_head_draws_maps_from_its_offsets_on_the_block_grid():
+    config = small_pointnet2(num_cubes=10, project_head="centroid")
+    xyz, *_ = make_block(n=512, seed=1)
+    nb = compute_neighbourhoods(xyz, config)
+    head = CentroidProjectHead(64, (32,), 10).eval()
+    feats = torch.randn(1, len(xyz), 64)
+    with torch.no_grad():
+        proj, offset, objectness = head(feats, nb)
+    assert proj.shape == (1, len(xyz), 3, 10) and offset.shape == (1, len(xyz), 3) and objectness.shape == (1, len(xyz), 1)
+    with torch.no_grad():
+        proj, offset, objectness = head(feats, nb)
+        raw = run(head.layers, feats)  # offset 3, half-width 3, objectness 1
+    centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
+    half = F.softplus(raw[..., 3:6]) + 0.5
+    torch.testing.assert_close(proj, centre_map_logits(centre, half, raw[..., 6:7], 10))
+    torch.testing.assert_close(offset, raw[..., :3])
+    torch.testing.assert_close(objectness, raw[..., 6:7])
+
+
+def test_centroid_losses_match_their_definition():
+    config = small_pointnet2(num_cubes=10)
+    xyz, _, instance, semantic = make_block(n=256, num_instances=3, seed=2)
+    t = build_targets(xyz, instance, semantic, config)
+    has = instance > 0
+    # the offset targets point at the instance centroids
+    for k, c in zip(t.instance_ids, t.centroid):
+        np.testing.assert_allclose(xyz[instance == k] + t.offset.numpy()[instance == k], np.broadcast_to(c, (int((instance == k).sum()), 3)), atol=1e-5)
+    assert (t.offset.numpy()[~has] == 0).all()
+    rng = np.random.default_rng(0)
+    offset = torch.from_numpy(rng.normal(0, 0.3, (1, 256, 3)).astype(np.float32))
+    logit = torch.from_numpy(rng.normal(0, 2, (1, 256, 1)).astype(np.float32))
+    out = NetworkOutputs(sem_logits=torch.zeros(1, 256, 5), score_logits=torch.zeros(1, 1000),
+                         proj_logits=torch.zeros(1, 256, 3, 10), offset=offset, objectness=logit)
+    l_offset, l_obj = centroid_losses(out, [t])
+    err = np.abs(offset.numpy()[0] - t.offset.numpy()).sum(1)
+    assert float(l_offset) == pytest.approx(err[has].mean(), rel=1e-5)
+    p = 1 / (1 + np.exp(-logit.numpy()[0, :, 0].astype(np.float64)))
+    y = has.astype(np.float64)
+    assert float(l_obj) == pytest.approx(-(y * np.log(p) + (1 - y) * np.log(1 - p)).mean(), rel=1e-5)
+    exact = NetworkOutputs(sem_logits=out.sem_logits, score_logits=out.score_logits, proj_logits=out.proj_logits,
+                           offset=t.offset[None], objectness=logit)
+    assert float(centroid_losses(exact, [t])[0]) == 0.0
+    terms = compute_losses(out, [t], LossWeights(offset=2.0, objectness=0.5))
+    rest = terms["score"] + terms["category"] + terms["semantic"]
+    assert float(terms["total"]) == pytest.approx(float(rest + 2.0 * l_offset + 0.5 * l_obj), rel=1e-6)
+
+
+def test_project_head_setting_is_checked():
+    assert ModelConfig().project_head == "mlp"
+    with pytest.raises(ConfigError, match="project_head"):
+        ModelConfig(project_head="boxes")
+    with pytest.raises(ConfigError, match="project_head"):
+        ModelConfig(paradigm="flatten", project_head="centroid")
+    config = ModelConfig.from_dict({"project_head": "centroid"})
+    assert ModelConfig.from_dict(config.to_dict()) == config
+
+
+def test_every_centroid_head_parameter_gets_a_gradient():
+    config = small_pointnet2(num_cubes=8, project_head="centroid")
+    xyz, feats, instance, semantic = make_block(n=1024, seed=4)
+    nb = compute_neighbourhoods(xyz, config)
+    net = build_network(config).train()
+    terms = compute_losses(net(torch.from_numpy(feats)[None], nb), [build_targets(xyz, instance, semantic, config)])
+    terms["total"].backward()
+    missing = [n for n, p in net.named_parameters() if n.startswith("category.") and (p.grad is None or not torch.isfinite(p.grad).all())]
+    assert not missing
+    assert {"offset", "objectness"} <= set(terms)
+
+
+@pytest.mark.slow
+def test_centroid_head_overfits_one_block():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the trajectory depends on the thread count; other tests change it
+    try:
+        torch.manual_seed(0)
+        config = small_pointnet2(points=1024, num_cubes=10, project_head="centroid")
+        xyz, feats, instance, semantic = make_block(n=1024, num_instances=4, seed=0)
+        nb = compute_neighbourhoods(xyz, config)
+        targets = build_targets(xyz, instance, semantic, config)
+        features = torch.from_numpy(feats)[None]
+        net = build_network(config)
+        losses = fit_block(net, features, nb, targets, LossWeights(score_pos_weight=20.0), 300)
+        assert np.mean(losses[-10:]) < 0.1 * np.mean(losses[:10])
+        found = decode_block(infer(net.eval(), features, nb).select(0), DecodeSettings.from_config(config))
+        for k in targets.instance_ids:
+            gt = set(np.flatnonzero(instance == k).tolist())
+            ious = [len(gt & set(i.points.tolist())) / len(gt | set(i.points.tolist())) for i in found]
+            assert ious and max(ious) >= 0.5, f"instance {k} not found (IoUs {ious})"
+    finally:
+        torch.set_num_threads(threads)
