@@ -232,3 +232,25 @@ def test_weighted_rows_decode_like_the_rows_they_stand_for(nms):
         assert [(np.unique(i.points % n).tolist(), i.class_id, i.cube) for i in want] == \
             [(i.points.tolist(), i.class_id, i.cube) for i in got]
         np.testing.assert_allclose([i.score for i in got], [i.score for i in want], rtol=1e-5)
+
+
+def test_votes_come_only_from_points_that_light_a_cube_and_count_row_weights():
+    from icm3d_cli.model.decode import vote_cubes
+
+    ns = 4
+    proj = torch.zeros(6, 3, ns)
+    proj[:3, :, 1] = 0.9  # three points light cube (1, 1, 1)
+    proj[3:5, :, 2] = 0.9  # two light cube (2, 2, 2)
+    proj[5, :, 3] = 0.6  # one points at (3, 3, 3) but its mask value there is 0.216
+    pred = Predictions(sem_prob=torch.ones(6, 1), cube_score=torch.zeros(ns ** 3), proj=proj)
+    cube = lambda a: (a * ns + a) * ns + a  # noqa: E731
+    cubes, votes = vote_cubes(pred, ns, 1, 10, mask_threshold=0.5)
+    assert cubes.tolist() == [cube(1), cube(2)] and votes.tolist() == [3, 2]
+    assert cube(0) not in cubes.tolist()  # all-zero rows (walls, floors) vote for nothing
+    cubes, votes = vote_cubes(pred, ns, 1, 10, mask_threshold=0.2)
+    assert cubes.tolist() == [cube(1), cube(2), cube(3)]
+    # a row standing for 4 padded copies counts 4 times: (2, 2, 2) now wins
+    cubes, votes = vote_cubes(pred, ns, 1, 10, mask_threshold=0.5, weights=torch.tensor([1.0, 1, 1, 4, 1, 1]))
+    assert cubes.tolist() == [cube(2), cube(1)] and votes.tolist() == [5, 3]
+    cubes, _ = vote_cubes(pred, ns, 4, 10, mask_threshold=0.5)
+    assert cubes.numel() == 0  # under min_votes

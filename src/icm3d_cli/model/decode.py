@@ -3,8 +3,10 @@
 1. Candidates: cubes with score > ``score_threshold``, at most ``max_candidates`` (the highest), so
    an untrained or confused model cannot blow up the cost. With ``candidates="votes"`` (not in
    the paper) the cube score head is bypassed: every point votes for the cube its category
-   outputs point to (the argmax along each axis), and cubes with at least ``min_points`` votes are
-   the candidates, most votes first; the instance score is then the mask's maskness alone.
+   outputs point to (the argmax along each axis) if its mask value there is above
+   ``mask_threshold`` (a point that lights no cube, such as a wall's, does not vote), and cubes
+   with at least ``min_points`` votes are the candidates, most votes first; the instance score is
+   then the mask's maskness alone.
 2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
 3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
 4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
@@ -75,17 +77,22 @@ def candidate_cubes(cube_score: torch.Tensor, threshold: float, cap: int) -> tor
     return idx[torch.argsort(cube_score[idx], descending=True, stable=True)]
 
 
-def vote_cubes(pred: Predictions, num_cubes: int, min_votes: int, cap: int) -> tuple[torch.Tensor, torch.Tensor]:
+def vote_cubes(pred: Predictions, num_cubes: int, min_votes: int, cap: int, mask_threshold: float = 0.0,
+               weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(cubes, votes)``: flat cubes that at least ``min_votes`` points point to (each point's
-    argmax cube from its category outputs), most votes first, at most ``cap``."""
+    argmax cube from its category outputs, counted only where its mask value there is above
+    ``mask_threshold``; ``weights (N,)`` counts a row that many times), most votes first, at most ``cap``."""
     if pred.proj is not None:
-        a, b, c = pred.proj.float().argmax(dim=-1).unbind(-1)  # (N,) each
+        peak, arg = pred.proj.float().max(dim=-1)  # (N, 3)
+        a, b, c = arg.unbind(-1)
         flat = (a * num_cubes + b) * num_cubes + c
+        value = peak.prod(dim=-1)
     elif pred.flat is not None:
-        flat = pred.flat.float().argmax(dim=-1)
+        value, flat = pred.flat.float().max(dim=-1)
     else:
         raise ValueError("predictions carry neither project nor flatten masks")
-    votes = torch.bincount(flat, minlength=num_cubes ** 3)
+    lit = (value > mask_threshold).float()
+    votes = torch.bincount(flat, lit if weights is None else lit * weights, minlength=num_cubes ** 3)
     idx = torch.nonzero(votes >= min_votes).squeeze(1)
     idx = idx[torch.argsort(votes[idx], descending=True, stable=True)][:cap]
     return idx, votes[idx]
@@ -208,8 +215,9 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
         return decode_embed(pred, settings)
     if num_cubes is None:
         num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
+    w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
     if settings.candidates == "votes":
-        cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates)
+        cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates, settings.mask_threshold, w)
         score = torch.ones_like(pred.cube_score, dtype=torch.float32)
     else:
         score = pred.cube_score.float()
@@ -218,7 +226,6 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
         return []
     soft = soft_masks(pred, cubes, num_cubes)  # (M, N)
     binary = soft > settings.mask_threshold
-    w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
     count = binary.sum(1) if w is None else binary.float() @ w
     big = torch.nonzero(count >= settings.min_points).squeeze(1)
     if big.numel() == 0:

@@ -77,11 +77,11 @@ class CentroidProjectHead(nn.Module):
         self.num_cubes = num_cubes
         self.layers = mlp(in_channels, widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], 7, bn=False, relu=False))  # offset 3, half-width 3, objectness 1
-        with torch.no_grad():  # start at offset 0 and a box of one cube either side
+        with torch.no_grad():  # start at offset 0 and a box of half a cube more than the least
             last = self.layers[-1].linear
             last.weight[:3].mul_(0.1)
             last.bias[:3].zero_()
-            last.bias[3:6].fill_(math.log(math.expm1(1.0 - MIN_HALF_WIDTH)))
+            last.bias[3:6].fill_(math.log(math.expm1(0.5)))  # softplus^-1(0.5)
             last.bias[6].zero_()
 
     def forward(self, feats: torch.Tensor, nb) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
