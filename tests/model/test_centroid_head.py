@@ -157,3 +157,30 @@ def test_centroid_head_overfits_one_block():
             assert ious and max(ious) >= 0.5, f"instance {k} not found (IoUs {ious})"
     finally:
         torch.set_num_threads(threads)
+
+
+def test_box_margin_widens_the_boxes_at_inference_only():
+    config = small_pointnet2(num_cubes=10, project_head="centroid")
+    xyz, *_ = make_block(n=512, seed=1)
+    nb = compute_neighbourhoods(xyz, config)
+    torch.manual_seed(0)
+    plain = CentroidProjectHead(64, (32,), 10)
+    wide = CentroidProjectHead(64, (32,), 10, box_margin=2.0)
+    wide.load_state_dict(plain.state_dict())
+    feats = torch.randn(1, len(xyz), 64)
+    with torch.no_grad():
+        plain.train(), wide.train()
+        torch.testing.assert_close(plain(feats, nb)[0], wide(feats, nb)[0])  # training: the margin is off
+        plain.eval(), wide.eval()
+        a, b = plain(feats, nb)[0], wide(feats, nb)[0]
+        raw = run(plain.layers, feats)
+    centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
+    half = F.softplus(raw[..., 3:6]) + 0.5
+    torch.testing.assert_close(b, centre_map_logits(centre, half + 2.0, raw[..., 6:7], 10))
+    lit_a, lit_b = torch.sigmoid(a) > 0.5, torch.sigmoid(b) > 0.5
+    assert bool((lit_b | ~lit_a).all()) and int(lit_b.sum()) > int(lit_a.sum())  # wider, never narrower
+    assert ModelConfig(project_head="centroid", centroid_box_margin=1.5).centroid_box_margin == 1.5
+    with pytest.raises(ConfigError, match="centroid_box_margin"):
+        ModelConfig(centroid_box_margin=-1.0)
+    net = build_network(config.replace(centroid_box_margin=2.0))
+    assert net.category.box_margin == 2.0

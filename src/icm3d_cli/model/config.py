@@ -126,6 +126,10 @@ class ModelConfig:
     # heads: hidden widths (the paper: three 32-channel layers for project, two for flatten)
     project_widths: tuple[int, ...] = (32, 32, 32)
     project_head: str = "mlp"
+    # centroid head only: cubes added to every box half-width at inference (not in training), so
+    # that an instance's points whose predicted centres scatter around it still fall in one
+    # cube's mask; a decoding setting (tools/ship_model.py --set), like mask_threshold
+    centroid_box_margin: float = 0.0
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
     semantic_widths: tuple[int, ...] = (64,)
@@ -169,6 +173,8 @@ class ModelConfig:
             raise ConfigError(f"project_head: must be one of {', '.join(PROJECT_HEADS)}, got {self.project_head!r}")
         if self.project_head != "mlp" and self.paradigm != "project":
             raise ConfigError(f"project_head: {self.project_head!r} needs paradigm = \"project\", got {self.paradigm!r}")
+        if not self.centroid_box_margin >= 0:
+            raise ConfigError(f"centroid_box_margin: must be >= 0, got {self.centroid_box_margin}")
         if self.norm not in NORMS:
             raise ConfigError(f"norm: must be one of {', '.join(NORMS)}, got {self.norm!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",

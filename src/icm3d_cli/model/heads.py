@@ -70,11 +70,14 @@ class CentroidProjectHead(nn.Module):
 
     ``offset`` is in the block's coordinates (metres): ``nb.xyz + offset`` is the predicted centre
     of the point's instance, put on the block's cube grid (``nb.grid_min``, ``nb.cube_size``); the
-    maps are computed in float32 whatever the precision of the layers."""
+    maps are computed in float32 whatever the precision of the layers. In eval mode every
+    half-width is widened by ``box_margin`` cubes (``ModelConfig.centroid_box_margin``)."""
 
-    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch") -> None:
+    def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch",
+                 box_margin: float = 0.0) -> None:
         super().__init__()
         self.num_cubes = num_cubes
+        self.box_margin = box_margin
         self.layers = mlp(in_channels, widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], 7, bn=False, relu=False))  # offset 3, half-width 3, objectness 1
         with torch.no_grad():  # start at offset 0 and a box of half a cube more than the least
@@ -87,7 +90,7 @@ class CentroidProjectHead(nn.Module):
     def forward(self, feats: torch.Tensor, nb) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = run(self.layers, feats).float()
         offset, objectness = out[..., :3], out[..., 6:7]
-        half = F.softplus(out[..., 3:6]) + MIN_HALF_WIDTH
+        half = F.softplus(out[..., 3:6]) + (MIN_HALF_WIDTH if self.training else MIN_HALF_WIDTH + self.box_margin)
         centre = (nb.xyz.float() + offset - nb.grid_min.float()[:, None, :]) / nb.cube_size.float()[:, None, :]
         return centre_map_logits(centre, half, objectness, self.num_cubes), offset, objectness
 
@@ -190,7 +193,8 @@ def build_category_head(config: ModelConfig) -> nn.Module:
     if config.paradigm == "embed":
         return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
     if config.paradigm == "project" and config.project_head == "centroid":
-        return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
+        return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm,
+                                   config.centroid_box_margin)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)
