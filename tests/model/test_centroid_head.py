@@ -1,5 +1,5 @@
 """The centroid project head (``project_head = "centroid"``, not the paper's): its maps against a
-naive loop, its oracle (true centres give back the targets), its losses, config and fitting."""
+naive loop, its oracle (true centres give back the targets), its losses, config and box margin (fitting: tests/model/test_overfit.py)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ from icm3d_cli.model.decode import DecodeSettings, decode_block
 from icm3d_cli.model.heads import CENTROID_SHARPNESS, CentroidProjectHead, centre_map_logits
 from icm3d_cli.model.layers import run
 from icm3d_cli.model.losses import LossWeights, centroid_losses, compute_losses
-from icm3d_cli.model.network import NetworkOutputs, Predictions, build_network, infer
+from icm3d_cli.model.network import NetworkOutputs, Predictions, build_network
 from icm3d_cli.model.neighbours import compute_neighbourhoods
 from icm3d_cli.model.targets import build_targets
 
-from .conftest import fit_block, make_block, small_pointnet2
+from .conftest import make_block, small_pointnet2
 
 
 def _naive_maps(centre: np.ndarray, half: np.ndarray, objectness: np.ndarray, ns: int, s: float) -> np.ndarray:
@@ -134,29 +134,6 @@ def test_every_centroid_head_parameter_gets_a_gradient():
     missing = [n for n, p in net.named_parameters() if n.startswith("category.") and (p.grad is None or not torch.isfinite(p.grad).all())]
     assert not missing
     assert {"offset", "objectness"} <= set(terms)
-
-
-@pytest.mark.slow
-def test_centroid_head_overfits_one_block():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the trajectory depends on the thread count; other tests change it
-    try:
-        torch.manual_seed(0)
-        config = small_pointnet2(points=1024, num_cubes=10, project_head="centroid")
-        xyz, feats, instance, semantic = make_block(n=1024, num_instances=4, seed=0)
-        nb = compute_neighbourhoods(xyz, config)
-        targets = build_targets(xyz, instance, semantic, config)
-        features = torch.from_numpy(feats)[None]
-        net = build_network(config)
-        losses = fit_block(net, features, nb, targets, LossWeights(score_pos_weight=20.0), 300)
-        assert np.mean(losses[-10:]) < 0.1 * np.mean(losses[:10])
-        found = decode_block(infer(net.eval(), features, nb).select(0), DecodeSettings.from_config(config))
-        for k in targets.instance_ids:
-            gt = set(np.flatnonzero(instance == k).tolist())
-            ious = [len(gt & set(i.points.tolist())) / len(gt | set(i.points.tolist())) for i in found]
-            assert ious and max(ious) >= 0.5, f"instance {k} not found (IoUs {ious})"
-    finally:
-        torch.set_num_threads(threads)
 
 
 def test_box_margin_widens_the_boxes_at_inference_only():

@@ -16,25 +16,26 @@ from .conftest import fit_block, make_block, small_pointnet, small_pointnet2
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backbone, paradigm, candidates", [
-    ("pointnet2", "project", "score"),
+@pytest.mark.parametrize("backbone, paradigm, candidates, head", [
+    ("pointnet2", "project", "score", "mlp"),
     # The flatten/PointNet score head does not reliably localise cubes within a few hundred steps
     # (it depends on the thread count's rounding); its category masks do, read through votes.
-    ("pointnet", "flatten", "votes"),
+    ("pointnet", "flatten", "votes", "mlp"),
+    ("pointnet2", "project", "score", "centroid"),  # the centroid project head (not the paper's)
 ])
-def test_overfit_one_block(backbone, paradigm, candidates):
+def test_overfit_one_block(backbone, paradigm, candidates, head):
     torch.manual_seed(0)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the trajectory depends on the thread count; other tests change it
     try:
-        _overfit(backbone, paradigm, candidates)
+        _overfit(backbone, paradigm, candidates, head)
     finally:
         torch.set_num_threads(threads)
 
 
-def _overfit(backbone: str, paradigm: str, candidates: str) -> None:
+def _overfit(backbone: str, paradigm: str, candidates: str, head: str) -> None:
     make = small_pointnet2 if backbone == "pointnet2" else small_pointnet
-    config = make(points=1024, num_cubes=10, paradigm=paradigm).replace(candidates=candidates)
+    config = make(points=1024, num_cubes=10, paradigm=paradigm, project_head=head).replace(candidates=candidates)
     xyz, feats, instance, semantic = make_block(n=1024, num_instances=4, seed=0)
     nb = compute_neighbourhoods(xyz, config)
     targets = build_targets(xyz, instance, semantic, config)
