@@ -4,9 +4,9 @@
    an untrained or confused model cannot blow up the cost. With ``candidates="votes"`` (not in
    the paper) the cube score head is bypassed: every point votes for the cube its category
    outputs point to (the argmax along each axis) if its mask value there is above
-   ``mask_threshold`` (a point that lights no cube, such as a wall's, does not vote), and cubes
-   with at least ``min_points`` votes are the candidates, most votes first; the instance score is
-   then the mask's maskness alone.
+   ``mask_threshold`` (a point that lights no cube does not vote: with the centroid head, the
+   points it takes for walls and floors), and cubes with at least ``min_points`` votes are the
+   candidates, most votes first; the instance score is then the mask's maskness alone.
 2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
 3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
 4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
