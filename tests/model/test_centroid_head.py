@@ -1,5 +1,6 @@
 """The centroid project head (``project_head = "centroid"``, not the paper's): its maps against a
-naive loop, its oracle (true centres give back the targets), its losses, config and box margin (fitting: tests/model/test_overfit.py)."""
+naive loop, its oracle (true centres give back the targets), its losses, config and box margin
+(fitting one block: tests/model/test_overfit.py)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,13 @@ def _naive_maps(centre: np.ndarray, half: np.ndarray, objectness: np.ndarray, ns
                 gate = 1 / (1 + np.exp(-objectness[i, 0]))
                 out[i, ax, a] = min(box, gate)
     return out
+
+
+def _maps_by_hand(raw: torch.Tensor, nb, num_cubes: int = 10, margin: float = 0.0) -> torch.Tensor:
+    """The head's map logits from its raw outputs ``raw (B, N, 7)`` (offset, half-width, objectness)."""
+    centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
+    half = F.softplus(raw[..., 3:6]) + 0.5 + margin
+    return centre_map_logits(centre, half, raw[..., 6:7], num_cubes)
 
 
 def test_centre_maps_match_naive_loop():
@@ -79,9 +87,7 @@ def test_head_draws_maps_from_its_offsets_on_the_block_grid():
     with torch.no_grad():
         proj, offset, objectness = head(feats, nb)
         raw = run(head.layers, feats)  # offset 3, half-width 3, objectness 1
-    centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
-    half = F.softplus(raw[..., 3:6]) + 0.5
-    torch.testing.assert_close(proj, centre_map_logits(centre, half, raw[..., 6:7], 10))
+    torch.testing.assert_close(proj, _maps_by_hand(raw, nb))
     torch.testing.assert_close(offset, raw[..., :3])
     torch.testing.assert_close(objectness, raw[..., 6:7])
 
@@ -151,9 +157,7 @@ def test_box_margin_widens_the_boxes_at_inference_only():
         plain.eval(), wide.eval()
         a, b = plain(feats, nb)[0], wide(feats, nb)[0]
         raw = run(plain.layers, feats)
-    centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
-    half = F.softplus(raw[..., 3:6]) + 0.5
-    torch.testing.assert_close(b, centre_map_logits(centre, half + 2.0, raw[..., 6:7], 10))
+    torch.testing.assert_close(b, _maps_by_hand(raw, nb, margin=2.0))
     lit_a, lit_b = torch.sigmoid(a) > 0.5, torch.sigmoid(b) > 0.5
     assert bool((lit_b | ~lit_a).all()) and int(lit_b.sum()) > int(lit_a.sum())  # wider, never narrower
     assert ModelConfig(project_head="centroid", centroid_box_margin=1.5).centroid_box_margin == 1.5
