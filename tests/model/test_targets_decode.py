@@ -254,3 +254,65 @@ def test_votes_come_only_from_points_that_light_a_cube_and_count_row_weights():
     assert cubes.tolist() == [cube(2), cube(1)] and votes.tolist() == [5, 3]
     cubes, _ = vote_cubes(pred, ns, 4, 10, mask_threshold=0.5)
     assert cubes.numel() == 0  # under min_votes
+
+
+@pytest.mark.parametrize("radius", [1, 2])
+def test_vote_peaks_match_a_loop_over_every_cube(radius):
+    from icm3d_cli.model.decode import vote_peaks
+
+    ns = 6
+    rng = np.random.default_rng(radius)
+    votes = torch.from_numpy(rng.integers(0, 5, ns ** 3) * (rng.random(ns ** 3) < 0.3)).float()
+    summed, peak = vote_peaks(votes, ns, radius)
+    grid = votes.numpy().reshape(ns, ns, ns)
+    box_sum, weighted = np.zeros((ns, ns, ns)), np.zeros((ns, ns, ns))
+    cells = [(a, b, c) for a in range(ns) for b in range(ns) for c in range(ns)]
+    near = lambda a, b, c: [(i, j, k) for i, j, k in cells  # noqa: E731
+                            if max(abs(i - a), abs(j - b), abs(k - c)) <= radius]
+    for a, b, c in cells:
+        for i, j, k in near(a, b, c):
+            box_sum[a, b, c] += grid[i, j, k]
+            weighted[a, b, c] += grid[i, j, k] * (radius + 1 - abs(i - a)) * (radius + 1 - abs(j - b)) * (radius + 1 - abs(k - c))
+    np.testing.assert_array_equal(summed.numpy(), box_sum.reshape(-1))
+    for a, b, c in cells:
+        best = max(weighted[i, j, k] for i, j, k in near(a, b, c))
+        assert bool(peak[(a * ns + b) * ns + c]) == (weighted[a, b, c] >= best)
+
+
+def _scattered_centres_block(ns: int = 10):
+    """Two objects of 200 points each whose points' boxes (half-width 1.5 cubes, as the centroid
+    head draws them) sit around centres scattered by up to a cube either way of (2, 2, 2) and
+    (7, 7, 7): the centre cube's mask holds every point of its object, but the votes spread over
+    the 27 cubes around it, and a cube off the centre holds only part of the object."""
+    rng = np.random.default_rng(0)
+    n = 200
+    centres = np.concatenate([2.5 + rng.integers(-1, 2, (n, 3)), 7.5 + rng.integers(-1, 2, (n, 3))]).astype(np.float32)
+    columns = np.arange(ns) + 0.5
+    proj = 1 / (1 + np.exp(-4 * (1.5 - np.abs(centres[:, :, None] - columns))))  # (2n, 3, Ns)
+    truth = np.repeat([1, 2], n)
+    return Predictions(sem_prob=torch.ones(2 * n, 1), cube_score=torch.zeros(ns ** 3), proj=torch.from_numpy(proj).float()), truth
+
+
+@pytest.mark.parametrize("radius", [1, 2])
+def test_vote_radius_gives_one_candidate_per_cluster_of_scattered_centres(radius):
+    pred, truth = _scattered_centres_block()
+    plain = DecodeSettings(candidates="votes", min_points=5)
+    split = decode_block(pred, plain, 10)
+    joined = decode_block(pred, DecodeSettings(candidates="votes", min_points=5, vote_radius=radius), 10)
+
+    def best_iou(instances, k):
+        own = truth == k
+        return max((np.isin(np.flatnonzero(own), i.points).sum() / (own.sum() + len(i.points)
+                    - np.isin(np.flatnonzero(own), i.points).sum()) for i in instances), default=0.0)
+
+    assert len(split) > 2  # every object in pieces without the radius
+    assert len(joined) == 2
+    assert all(best_iou(joined, k) == 1.0 for k in (1, 2))
+    assert all(best_iou(joined, k) > best_iou(split, k) for k in (1, 2))
+
+
+def test_vote_radius_must_not_be_negative():
+    from icm3d_cli.model.config import ConfigError
+
+    with pytest.raises(ConfigError, match="vote_radius"):
+        ModelConfig(vote_radius=-1)

@@ -156,6 +156,10 @@ class ModelConfig:
     # "score": candidates from the cube score head (the paper); "votes": cubes the category
     # outputs point to (see model.decode), for a model whose score head is not yet reliable
     candidates: str = "score"
+    # votes only: 0 = every cube with enough votes is a candidate; r > 0 = the votes are summed
+    # over a box of (2r + 1)^3 cubes and only the cubes where that sum peaks are candidates (one
+    # per cluster of predicted centres, however much they scatter)
+    vote_radius: int = 0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -167,6 +171,8 @@ class ModelConfig:
             raise ConfigError(f"paradigm: must be one of {', '.join(PARADIGMS)}, got {self.paradigm!r}")
         if self.candidates not in ("score", "votes"):
             raise ConfigError(f"candidates: must be score or votes, got {self.candidates!r}")
+        if self.vote_radius < 0:
+            raise ConfigError(f"vote_radius: must be >= 0, got {self.vote_radius}")
         if self.nms not in NMS_KINDS:
             raise ConfigError(f"nms: must be one of {', '.join(NMS_KINDS)}, got {self.nms!r}")
         if self.project_head not in PROJECT_HEADS:

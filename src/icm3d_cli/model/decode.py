@@ -6,7 +6,11 @@
    outputs point to (the argmax along each axis) if its mask value there is above
    ``mask_threshold`` (a point that lights no cube does not vote: with the centroid head, the
    points it takes for walls and floors), and cubes with at least ``min_points`` votes are the
-   candidates, most votes first; the instance score is then the mask's maskness alone.
+   candidates, most votes first; the instance score is then the mask's maskness alone. With
+   ``vote_radius = r > 0`` a cube's votes are summed over the ``(2r + 1)^3`` cubes around it and
+   only the cubes where they peak are candidates (:func:`vote_peaks`): one per cluster of predicted centres, so
+   that the scattered centres of one object do not yield several overlapping candidates whose
+   masks survive NMS and split the object between them.
 2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
 3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
 4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
@@ -48,6 +52,7 @@ class DecodeSettings:
     max_candidates: int = 500
     matrix_keep: float = 0.1
     candidates: str = "score"
+    vote_radius: int = 0
     bandwidth: float = 0.6
 
     @classmethod
@@ -77,11 +82,29 @@ def candidate_cubes(cube_score: torch.Tensor, threshold: float, cap: int) -> tor
     return idx[torch.argsort(cube_score[idx], descending=True, stable=True)]
 
 
+def vote_peaks(votes: torch.Tensor, num_cubes: int, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(summed (Ns^3,), peak (Ns^3,) bool)`` of flat-cube ``votes``: ``summed`` are the votes of
+    the box of ``(2 radius + 1)^3`` cubes around each cube (clipped at the grid's faces); a cube is
+    a peak where the votes weighted by a pyramid over that box (``prod(radius + 1 - |d|)`` at
+    offset ``d``) are the largest in the box, so that a tight cluster, whose box sums are equal
+    on every cube near it, still peaks at its middle (exact ties: each tied cube is a peak)."""
+    grid = votes.to(torch.float64).reshape(1, 1, num_cubes, num_cubes, num_cubes)
+    side = 2 * radius + 1
+    ramp = radius + 1 - torch.arange(-radius, radius + 1, dtype=torch.float64).abs()
+    pyramid = (ramp[:, None, None] * ramp[None, :, None] * ramp[None, None, :])[None, None]
+    summed = torch.nn.functional.conv3d(grid, torch.ones_like(pyramid), padding=radius)
+    weighted = torch.nn.functional.conv3d(grid, pyramid, padding=radius)
+    top = torch.nn.functional.max_pool3d(weighted, side, stride=1, padding=radius)
+    return summed.reshape(-1).float(), (weighted >= top).reshape(-1)
+
+
 def vote_cubes(pred: Predictions, num_cubes: int, min_votes: int, cap: int, mask_threshold: float = 0.0,
-               weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               weights: torch.Tensor | None = None, radius: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """``(cubes, votes)``: flat cubes that at least ``min_votes`` points point to (each point's
     argmax cube from its category outputs, counted only where its mask value there is above
-    ``mask_threshold``; ``weights (N,)`` counts a row that many times), most votes first, at most ``cap``."""
+    ``mask_threshold``; ``weights (N,)`` counts a row that many times), most votes first, at most ``cap``.
+    ``radius > 0``: a cube's votes are those of the box around it (:func:`vote_peaks`) and only
+    the cubes where they peak are candidates."""
     if pred.proj is not None:
         peak, arg = pred.proj.float().max(dim=-1)  # (N, 3)
         a, b, c = arg.unbind(-1)
@@ -93,7 +116,11 @@ def vote_cubes(pred: Predictions, num_cubes: int, min_votes: int, cap: int, mask
         raise ValueError("predictions carry neither project nor flatten masks")
     lit = (value > mask_threshold).float()
     votes = torch.bincount(flat, lit if weights is None else lit * weights, minlength=num_cubes ** 3)
-    idx = torch.nonzero(votes >= min_votes).squeeze(1)
+    if radius > 0:
+        votes, peak = vote_peaks(votes, num_cubes, radius)
+        idx = torch.nonzero((votes >= min_votes) & peak).squeeze(1)
+    else:
+        idx = torch.nonzero(votes >= min_votes).squeeze(1)
     idx = idx[torch.argsort(votes[idx], descending=True, stable=True)][:cap]
     return idx, votes[idx]
 
@@ -217,7 +244,8 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
         num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
     w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
     if settings.candidates == "votes":
-        cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates, settings.mask_threshold, w)
+        cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates, settings.mask_threshold, w,
+                              settings.vote_radius)
         score = torch.ones_like(pred.cube_score, dtype=torch.float32)
     else:
         score = pred.cube_score.float()
