@@ -27,18 +27,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_model import add_model_data_arguments  # noqa: E402
 
 LIT = 0.5 ** (1 / 3)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", required=True)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--synthetic-seed", type=int, default=9000)
-    ap.add_argument("--rooms", default="")
+    add_model_data_arguments(ap, class_map=False)
     ap.add_argument("--blocks", type=int, default=50, help="blocks sampled per scan")
     ap.add_argument("--radii", default="0.1,0.2,0.3")
     ap.add_argument("--json", default=None)
