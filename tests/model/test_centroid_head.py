@@ -165,3 +165,32 @@ def test_box_margin_widens_the_boxes_at_inference_only():
         ModelConfig(centroid_box_margin=-1.0)
     net = build_network(config.replace(centroid_box_margin=2.0))
     assert net.category.box_margin == 2.0
+
+
+def test_detached_offsets_learn_from_the_offset_loss_alone():
+    """With ``centroid_detach_offset`` the maps are unchanged but the category (Dice) loss no longer
+    reaches the offsets; without it, it does."""
+    config = small_pointnet2(num_cubes=8, project_head="centroid")
+    xyz, feats, instance, semantic = make_block(n=1024, seed=4)
+    nb = compute_neighbourhoods(xyz, config)
+    target = [build_targets(xyz, instance, semantic, config)]
+    torch.manual_seed(0)
+    coupled = build_network(config).train()
+    detached = build_network(config.replace(centroid_detach_offset=True)).train()
+    detached.load_state_dict(coupled.state_dict())
+    assert detached.category.detach_offset and not coupled.category.detach_offset
+    grads = {}
+    for name, net in (("coupled", coupled), ("detached", detached)):
+        out = net(torch.from_numpy(feats)[None], nb)
+        out.offset.retain_grad()
+        terms = compute_losses(out, target)
+        terms["category"].backward(retain_graph=True)
+        grads[name] = torch.zeros_like(out.offset) if out.offset.grad is None else out.offset.grad.clone()
+        out.offset.grad = None
+        terms["offset"].backward()
+        grads[name + " offset loss"] = out.offset.grad.clone()
+        grads[name + " maps"] = out.proj_logits.detach()
+    torch.testing.assert_close(grads["coupled maps"], grads["detached maps"])
+    assert float(grads["coupled"].abs().sum()) > 0
+    assert float(grads["detached"].abs().sum()) == 0.0
+    torch.testing.assert_close(grads["coupled offset loss"], grads["detached offset loss"])

@@ -130,6 +130,10 @@ class ModelConfig:
     # that an instance's points whose predicted centres scatter around it still fall in one
     # cube's mask; a decoding setting (tools/ship_model.py --set), like mask_threshold
     centroid_box_margin: float = 0.0
+    # centroid head, training only: the maps are drawn from the offsets without passing their
+    # gradient back, so the offsets learn from the offset loss alone (the Dice loss's gradient on
+    # them, through the boxes' edges, is several times the offset loss's and points its own way)
+    centroid_detach_offset: bool = False
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
     semantic_widths: tuple[int, ...] = (64,)

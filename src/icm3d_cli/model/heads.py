@@ -71,13 +71,16 @@ class CentroidProjectHead(nn.Module):
     ``offset`` is in the block's coordinates (metres): ``nb.xyz + offset`` is the predicted centre
     of the point's instance, put on the block's cube grid (``nb.grid_min``, ``nb.cube_size``); the
     maps are computed in float32 whatever the precision of the layers. In eval mode every
-    half-width is widened by ``box_margin`` cubes (``ModelConfig.centroid_box_margin``)."""
+    half-width is widened by ``box_margin`` cubes (``ModelConfig.centroid_box_margin``); with
+    ``detach_offset`` (``ModelConfig.centroid_detach_offset``) training passes no gradient from the
+    maps to the offsets."""
 
     def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch",
-                 box_margin: float = 0.0) -> None:
+                 box_margin: float = 0.0, detach_offset: bool = False) -> None:
         super().__init__()
         self.num_cubes = num_cubes
         self.box_margin = box_margin
+        self.detach_offset = detach_offset
         self.layers = mlp(in_channels, widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], 7, bn=False, relu=False))  # offset 3, half-width 3, objectness 1
         with torch.no_grad():  # start at offset 0 and a box of half a cube more than the least
@@ -91,7 +94,8 @@ class CentroidProjectHead(nn.Module):
         out = run(self.layers, feats).float()
         offset, objectness = out[..., :3], out[..., 6:7]
         half = F.softplus(out[..., 3:6]) + (MIN_HALF_WIDTH if self.training else MIN_HALF_WIDTH + self.box_margin)
-        centre = (nb.xyz.float() + offset - nb.grid_min.float()[:, None, :]) / nb.cube_size.float()[:, None, :]
+        moved = offset.detach() if self.detach_offset and self.training else offset
+        centre = (nb.xyz.float() + moved - nb.grid_min.float()[:, None, :]) / nb.cube_size.float()[:, None, :]
         return centre_map_logits(centre, half, objectness, self.num_cubes), offset, objectness
 
 
@@ -194,7 +198,7 @@ def build_category_head(config: ModelConfig) -> nn.Module:
         return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
     if config.paradigm == "project" and config.project_head == "centroid":
         return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm,
-                                   config.centroid_box_margin)
+                                   config.centroid_box_margin, config.centroid_detach_offset)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)
