@@ -10,8 +10,9 @@ and, for every ground-truth instance of at least ``min_points`` rows, measures o
 - objectness: the mean sigmoid, and the share of points *lit* (sigmoid >= 0.5^(1/3) ~ 0.79, the
   least that lets a product of three maps reach 0.5);
 - the predicted centre (``xyz + offset``) against the instance's centroid: median error per axis
-  in cubes and in metres (Euclidean), next to the target box's half-width per axis (cubes; the
-  centre-sampled box the maps are trained to light);
+  in cubes and in metres (Euclidean), next to the error of the points themselves (offset 0: what
+  the offsets have to beat) and the target box's half-width per axis (cubes; the centre-sampled
+  box the maps are trained to light);
 - *held*: the share of its points inside the mask of its own centroid cube (product > the mask
   threshold), i.e. what the right candidate cube would give back;
 - *within R*: for each ``--radii`` R (metres), the share of its lit points whose predicted centre
@@ -19,7 +20,9 @@ and, for every ground-truth instance of at least ``min_points`` rows, measures o
   stuff, unlabelled) that do too, per instance point (what a clustering of predicted centres at
   that radius would gain and take in).
 
-It also prints the lit share of stuff and unlabelled points (which objectness should keep out).
+It also prints the lit share of stuff and unlabelled points (which objectness should keep out),
+and over all instance points the correlation of predicted and true offsets per axis with the
+offset loss (L1 summed over x, y, z) against that of offset 0.
 """
 
 from __future__ import annotations
@@ -66,9 +69,10 @@ def main() -> None:
     settings = DecodeSettings.from_config(model.config)
     target_config = dataclasses.replace(model.config, target_min_rows=0)
     ns = model.config.num_cubes
-    per: dict[str, list] = {"objectness": [], "lit": [], "err_cubes": [], "err_m": [], "half": [], "held": [],
+    per: dict[str, list] = {"objectness": [], "lit": [], "err_cubes": [], "err_m": [], "err_m_zero": [], "half": [], "held": [],
                             "within": [], "taken": []}
     background = {"stuff": [], "unlabelled": []}
+    offsets: list[np.ndarray] = []  # (n, 6): predicted, true offset of instance points
     rng = np.random.default_rng(0)
     for ref in data.scenes_in(rooms):
         scan = training_scan(ref.load(), data.stuff, False)
@@ -84,6 +88,8 @@ def main() -> None:
             grid_min, cube_size = nb.grid_min[0].numpy(), nb.cube_size[0].numpy()
             target = build_targets(block.xyz, block.instance, block.semantic, target_config)
             lit = obj >= LIT
+            inside = block.instance > 0
+            offsets.append(np.concatenate([centre[inside] - block.xyz[inside], target.offset.numpy()[inside]], axis=1))
             for kind, rows in (("stuff", (block.instance <= 0) & (block.semantic >= 0)),
                                ("unlabelled", (block.instance <= 0) & (block.semantic < 0))):
                 if rows.any():
@@ -97,6 +103,7 @@ def main() -> None:
                 per["lit"].append(float(lit[own].mean()))
                 per["err_cubes"].append(np.median(np.abs(centre[own] - centroid) / cube_size, axis=0))
                 per["err_m"].append(float(np.median(np.linalg.norm(centre[own] - centroid, axis=1))))
+                per["err_m_zero"].append(float(np.median(np.linalg.norm(block.xyz[own] - centroid, axis=1))))
                 per["half"].append((target.cube_hi[k] - target.cube_lo[k] + 1) / 2)
                 c = np.clip(np.floor((centroid - grid_min) / cube_size).astype(np.int64), 0, ns - 1)
                 held = proj[own, 0, c[0]] * proj[own, 1, c[1]] * proj[own, 2, c[2]] > settings.mask_threshold
@@ -105,12 +112,17 @@ def main() -> None:
                 own_lit, other_lit = own & lit, ~own & lit
                 per["within"].append([float((dist[own_lit] <= r).sum() / own.sum()) for r in radii])
                 per["taken"].append([float((dist[other_lit] <= r).sum() / own.sum()) for r in radii])
+    pairs = np.concatenate(offsets)
     summary = {
         "instances": len(per["held"]),
+        "offset_correlation_xyz": [float(np.corrcoef(pairs[:, i], pairs[:, 3 + i])[0, 1]) for i in range(3)],
+        "offset_l1": float(np.abs(pairs[:, :3] - pairs[:, 3:]).sum(1).mean()),
+        "offset_l1_offset_zero": float(np.abs(pairs[:, 3:]).sum(1).mean()),
         "objectness_mean": float(np.mean(per["objectness"])),
         "lit_share_median": float(np.median(per["lit"])),
         "centre_error_cubes_median_xyz": np.median(per["err_cubes"], axis=0).tolist(),
         "centre_error_m_median": float(np.median(per["err_m"])),
+        "centre_error_m_median_offset_zero": float(np.median(per["err_m_zero"])),
         "target_half_cubes_median_xyz": np.median(per["half"], axis=0).tolist(),
         "held_by_centroid_cube_median": float(np.median(per["held"])),
         "held_by_centroid_cube_mean": float(np.mean(per["held"])),
