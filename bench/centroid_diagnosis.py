@@ -21,8 +21,8 @@ and, for every ground-truth instance of at least ``min_points`` rows, measures o
   that radius would gain and take in).
 
 It also prints the lit share of stuff and unlabelled points (which objectness should keep out),
-and over all instance points the correlation of predicted and true offsets per axis with the
-offset loss (L1 summed over x, y, z) against that of offset 0.
+and over all instance points the spread (standard deviation) of predicted and true offsets, their
+correlation per axis, and the offset loss (L1 summed over x, y, z) against that of offset 0.
 """
 
 from __future__ import annotations
@@ -116,6 +116,8 @@ def main() -> None:
     summary = {
         "instances": len(per["held"]),
         "offset_correlation_xyz": [float(np.corrcoef(pairs[:, i], pairs[:, 3 + i])[0, 1]) for i in range(3)],
+        "offset_std_predicted_xyz": pairs[:, :3].std(axis=0).tolist(),
+        "offset_std_true_xyz": pairs[:, 3:].std(axis=0).tolist(),
         "offset_l1": float(np.abs(pairs[:, :3] - pairs[:, 3:]).sum(1).mean()),
         "offset_l1_offset_zero": float(np.abs(pairs[:, 3:]).sum(1).mean()),
         "objectness_mean": float(np.mean(per["objectness"])),
