@@ -18,8 +18,8 @@ from pathlib import Path
 
 from icm3d_cli.model.checkpoint import load_model, read_model_config, save_model
 
-DECODING_KEYS = {"score_threshold", "mask_threshold", "min_points", "nms_iou", "nms", "max_candidates", "candidates", "vote_radius",
-                 "centroid_box_margin"}
+DECODING_KEYS = {"score_threshold", "mask_threshold", "min_points", "nms_iou", "nms", "max_candidates", "candidates",
+                 "vote_radius", "centroid_box_margin"}
 
 
 def main() -> None:

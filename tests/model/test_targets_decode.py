@@ -301,9 +301,8 @@ def test_vote_radius_gives_one_candidate_per_cluster_of_scattered_centres(radius
     joined = decode_block(pred, DecodeSettings(candidates="votes", min_points=5, vote_radius=radius), 10)
 
     def best_iou(instances, k):
-        own = truth == k
-        return max((np.isin(np.flatnonzero(own), i.points).sum() / (own.sum() + len(i.points)
-                    - np.isin(np.flatnonzero(own), i.points).sum()) for i in instances), default=0.0)
+        own = set(np.flatnonzero(truth == k).tolist())
+        return max((len(own & set(i.points.tolist())) / len(own | set(i.points.tolist())) for i in instances), default=0.0)
 
     assert len(split) > 2  # every object in pieces without the radius
     assert len(joined) == 2

@@ -132,7 +132,8 @@ class ModelConfig:
     centroid_box_margin: float = 0.0
     # centroid head, training only: the maps are drawn from the offsets without passing their
     # gradient back, so the offsets learn from the offset loss alone (the Dice loss's gradient on
-    # them, through the boxes' edges, is several times the offset loss's and points its own way)
+    # them, through the boxes' edges, is several times the offset loss's and points its own way;
+    # detached, they learnt no faster here: docs/BENCHMARKS.md)
     centroid_detach_offset: bool = False
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
@@ -161,8 +162,8 @@ class ModelConfig:
     # outputs point to (see model.decode), for a model whose score head is not yet reliable
     candidates: str = "score"
     # votes only: 0 = every cube with enough votes is a candidate; r > 0 = the votes are summed
-    # over a box of (2r + 1)^3 cubes and only the cubes where that sum peaks are candidates (one
-    # per cluster of predicted centres, however much they scatter)
+    # over a box of (2r + 1)^3 cubes and only the cubes where they peak are candidates (meant as
+    # one per cluster of predicted centres; it lowered run Q's block recall: docs/BENCHMARKS.md)
     vote_radius: int = 0
 
     def __post_init__(self) -> None:

@@ -8,9 +8,9 @@
    points it takes for walls and floors), and cubes with at least ``min_points`` votes are the
    candidates, most votes first; the instance score is then the mask's maskness alone. With
    ``vote_radius = r > 0`` a cube's votes are summed over the ``(2r + 1)^3`` cubes around it and
-   only the cubes where they peak are candidates (:func:`vote_peaks`): one per cluster of predicted centres, so
-   that the scattered centres of one object do not yield several overlapping candidates whose
-   masks survive NMS and split the object between them.
+   only the cubes where they peak are candidates (:func:`vote_peaks`): one per cluster of
+   predicted centres, so that the scattered centres of one object do not yield several
+   overlapping candidates whose masks survive NMS and split the object between them.
 2. Soft masks ``(M, N)``: project ``F^x[:, a] * F^y[:, b] * F^z[:, c]``; flatten the cube's column.
 3. Binarise at ``mask_threshold``; drop masks with fewer than ``min_points`` points.
 4. Instance score = cube score x *maskness* (mean soft value inside the binary mask, as SOLO), so a
