@@ -55,6 +55,7 @@ def main() -> None:
     from icm3d_cli.data.blocks import NO_AUGMENT, BlockSampler
     from icm3d_cli.data.datasets import open_dataset
     from icm3d_cli.model.decode import DecodeSettings
+    from icm3d_cli.model.grid import cube_index
     from icm3d_cli.model.neighbours import compute_neighbourhoods
     from icm3d_cli.model.targets import build_targets
     from icm3d_cli.pipeline.models import open_model
@@ -105,7 +106,7 @@ def main() -> None:
                 per["err_m"].append(float(np.median(np.linalg.norm(centre[own] - centroid, axis=1))))
                 per["err_m_zero"].append(float(np.median(np.linalg.norm(block.xyz[own] - centroid, axis=1))))
                 per["half"].append((target.cube_hi[k] - target.cube_lo[k] + 1) / 2)
-                c = np.clip(np.floor((centroid - grid_min) / cube_size).astype(np.int64), 0, ns - 1)
+                c = cube_index(centroid[None], grid_min, cube_size, ns)[0]
                 held = proj[own, 0, c[0]] * proj[own, 1, c[1]] * proj[own, 2, c[2]] > settings.mask_threshold
                 per["held"].append(float(held.mean()))
                 dist = np.linalg.norm(centre - centroid, axis=1)
