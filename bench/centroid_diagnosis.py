@@ -22,7 +22,10 @@ and, for every ground-truth instance of at least ``min_points`` rows, measures o
 
 It also prints the lit share of stuff and unlabelled points (which objectness should keep out),
 and over all instance points the spread (standard deviation) of predicted and true offsets, their
-correlation per axis, and the offset loss (L1 summed over x, y, z) against that of offset 0.
+correlation per axis, and the offset loss (L1 summed over x, y, z) against that of offset 0. The
+correlation per axis of the true offsets with the offsets to the block's grid centre is what a
+predictor that knows nothing but the block's middle reaches (objects mostly lie inside their
+block, so the points near one edge tend to have offsets away from it).
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ def main() -> None:
     per: dict[str, list] = {"objectness": [], "lit": [], "err_cubes": [], "err_m": [], "err_m_zero": [], "half": [], "held": [],
                             "within": [], "taken": []}
     background = {"stuff": [], "unlabelled": []}
-    offsets: list[np.ndarray] = []  # (n, 6): predicted, true offset of instance points
+    offsets: list[np.ndarray] = []  # (n, 9): predicted, true and block-centre offset of instance points
     rng = np.random.default_rng(0)
     for ref in data.scenes_in(rooms):
         scan = training_scan(ref.load(), data.stuff, False)
@@ -90,7 +93,9 @@ def main() -> None:
             target = build_targets(block.xyz, block.instance, block.semantic, target_config)
             lit = obj >= LIT
             inside = block.instance > 0
-            offsets.append(np.concatenate([centre[inside] - block.xyz[inside], target.offset.numpy()[inside]], axis=1))
+            grid_centre = grid_min + ns * cube_size / 2
+            offsets.append(np.concatenate([centre[inside] - block.xyz[inside], target.offset.numpy()[inside],
+                                           grid_centre - block.xyz[inside]], axis=1))
             for kind, rows in (("stuff", (block.instance <= 0) & (block.semantic >= 0)),
                                ("unlabelled", (block.instance <= 0) & (block.semantic < 0))):
                 if rows.any():
@@ -117,10 +122,11 @@ def main() -> None:
     summary = {
         "instances": len(per["held"]),
         "offset_correlation_xyz": [float(np.corrcoef(pairs[:, i], pairs[:, 3 + i])[0, 1]) for i in range(3)],
+        "offset_correlation_block_centre_xyz": [float(np.corrcoef(pairs[:, 6 + i], pairs[:, 3 + i])[0, 1]) for i in range(3)],
         "offset_std_predicted_xyz": pairs[:, :3].std(axis=0).tolist(),
-        "offset_std_true_xyz": pairs[:, 3:].std(axis=0).tolist(),
-        "offset_l1": float(np.abs(pairs[:, :3] - pairs[:, 3:]).sum(1).mean()),
-        "offset_l1_offset_zero": float(np.abs(pairs[:, 3:]).sum(1).mean()),
+        "offset_std_true_xyz": pairs[:, 3:6].std(axis=0).tolist(),
+        "offset_l1": float(np.abs(pairs[:, :3] - pairs[:, 3:6]).sum(1).mean()),
+        "offset_l1_offset_zero": float(np.abs(pairs[:, 3:6]).sum(1).mean()),
         "objectness_mean": float(np.mean(per["objectness"])),
         "lit_share_median": float(np.median(per["lit"])),
         "centre_error_cubes_median_xyz": np.median(per["err_cubes"], axis=0).tolist(),

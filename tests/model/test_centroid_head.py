@@ -120,6 +120,30 @@ def test_centroid_losses_match_their_definition():
     assert float(terms["total"]) == pytest.approx(float(rest + 2.0 * l_offset + 0.5 * l_obj), rel=1e-6)
 
 
+def test_offset_beta_makes_the_offset_term_a_huber_loss():
+    """``offset_beta > 0``: per axis ``0.5 e^2 / beta`` under ``beta``, ``|e| - beta / 2`` above it,
+    summed over axes and averaged over instance points, as written out by hand; so small errors
+    pull less than under L1 and large ones as much."""
+    config = small_pointnet2(num_cubes=10)
+    xyz, _, instance, semantic = make_block(n=256, num_instances=3, seed=4)
+    t = build_targets(xyz, instance, semantic, config)
+    has = instance > 0
+    rng = np.random.default_rng(1)
+    offset = torch.from_numpy(rng.normal(0, 0.4, (1, 256, 3)).astype(np.float32))
+    out = NetworkOutputs(sem_logits=torch.zeros(1, 256, 5), score_logits=torch.zeros(1, 1000),
+                         proj_logits=torch.zeros(1, 256, 3, 10), offset=offset, objectness=torch.zeros(1, 256, 1))
+    e = np.abs(offset.numpy()[0].astype(np.float64) - t.offset.numpy())
+    for beta in (0.1, 0.5):
+        huber = np.where(e < beta, 0.5 * e ** 2 / beta, e - 0.5 * beta).sum(1)
+        assert float(centroid_losses(out, [t], beta)[0]) == pytest.approx(huber[has].mean(), rel=1e-5)
+        terms = compute_losses(out, [t], LossWeights(offset_beta=beta))
+        assert float(terms["offset"]) == pytest.approx(huber[has].mean(), rel=1e-5)
+    assert (np.abs(e) > 0.1).any() and (np.abs(e) < 0.1).any()  # both sides of the bend are exercised
+    assert float(centroid_losses(out, [t], 0.0)[0]) == pytest.approx(e.sum(1)[has].mean(), rel=1e-5)
+    with pytest.raises(ValueError, match="offset_beta"):
+        LossWeights(offset_beta=-0.1)
+
+
 def test_project_head_setting_is_checked():
     assert ModelConfig().project_head == "mlp"
     with pytest.raises(ConfigError, match="project_head"):

@@ -21,6 +21,12 @@
   instance point's predicted and true offset to its instance's centroid, mean over the instance
   points of the batch (PointGroup's offset loss without its direction term), and the binary
   cross-entropy of the objectness logit against "the point is in an instance", mean over points.
+  With ``offset_beta`` > 0 (metres) the offset term is the smooth L1 (Huber) loss instead, per
+  axis ``0.5 e^2 / beta`` for ``|e| < beta`` and ``|e| - 0.5 beta`` beyond: L1's gradient has the
+  same size for every point, so it drives each offset to the *median* of what the point's
+  features allow, and with many small objects in a block that median is about 0 in x and y (the
+  offsets learnt there stayed at 0, docs/BENCHMARKS.md); under Huber the pull grows with the
+  error, towards the mean.
   Dice trains the drawn maps only where a box edge lies near a positive column; the offset loss
   gives every instance point a dense target from the first step.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
@@ -55,10 +61,15 @@ class LossWeights:
     # the centroid head's extra terms (ignored by the other heads)
     offset: float = 1.0
     objectness: float = 1.0
+    offset_beta: float = 0.0  # metres; 0: plain L1, else smooth L1 (Huber) with this transition
     # embed baseline: margins of the discriminative loss (ASIS: 0.5 and 1.5) and its regulariser
     delta_v: float = 0.5
     delta_d: float = 1.5
     embed_reg: float = 0.001
+
+    def __post_init__(self) -> None:
+        if self.offset_beta < 0:
+            raise ValueError(f"loss.offset_beta: must be >= 0 (metres; 0 is plain L1), got {self.offset_beta}")
 
 
 def dice_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = DICE_EPS) -> torch.Tensor:
@@ -142,17 +153,21 @@ def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights
         ]).mean()
         total = total + weights.category_bce * terms["category_bce"]
     if outputs.offset is not None:
-        terms["offset"], terms["objectness"] = centroid_losses(outputs, targets)
+        terms["offset"], terms["objectness"] = centroid_losses(outputs, targets, weights.offset_beta)
         total = total + weights.offset * terms["offset"] + weights.objectness * terms["objectness"]
     return {**terms, "total": total}
 
 
-def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets]) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(L_offset, L_obj)`` of the centroid head (module docstring)."""
+def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets],
+                    offset_beta: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L_offset, L_obj)`` of the centroid head (module docstring); ``offset_beta`` 0 is L1."""
     offset = outputs.offset.float()
     in_instance = torch.stack([t.instance > 0 for t in targets])  # (B, N)
     true_offset = torch.stack([t.offset for t in targets])
-    error = (offset - true_offset).abs().sum(-1)
+    if offset_beta > 0:
+        error = F.smooth_l1_loss(offset, true_offset, reduction="none", beta=offset_beta).sum(-1)
+    else:
+        error = (offset - true_offset).abs().sum(-1)
     count = in_instance.sum()
     l_offset = (error * in_instance).sum() / count.clamp(min=1)
     l_obj = F.binary_cross_entropy_with_logits(outputs.objectness.float().squeeze(-1), in_instance.float())
