@@ -191,6 +191,30 @@ def test_box_margin_widens_the_boxes_at_inference_only():
     assert net.category.box_margin == 2.0
 
 
+def test_point_xyz_feeds_each_points_place_in_the_block_to_the_head():
+    """``centroid_point_xyz``: the head's MLP reads ``feats`` and then the point's position from the
+    middle of its block's bounds (metres), so moving the points moves the offsets even with the
+    backbone features held fixed; without it the MLP reads ``feats`` alone."""
+    config = small_pointnet2(num_cubes=10, project_head="centroid", centroid_point_xyz=True)
+    xyz, *_ = make_block(n=512, seed=5)
+    nb = compute_neighbourhoods(xyz, config)
+    torch.manual_seed(0)
+    head = CentroidProjectHead(64, (32,), 10, point_xyz=True).eval()
+    assert head.layers[0].linear.in_features == 67
+    feats = torch.randn(1, len(xyz), 64)
+    middle = (xyz.min(axis=0) + xyz.max(axis=0)) / 2
+    with torch.no_grad():
+        proj, offset, _ = head(feats, nb)
+        raw = run(head.layers, torch.cat([feats, torch.from_numpy(xyz - middle)[None].float()], dim=-1))
+    torch.testing.assert_close(offset, raw[..., :3])
+    torch.testing.assert_close(proj, _maps_by_hand(raw, nb))
+    shifted = compute_neighbourhoods(xyz * np.float32(1.5), config)
+    with torch.no_grad():
+        assert not torch.allclose(head(feats, shifted)[1], offset)
+    assert build_network(config).category.point_xyz
+    assert build_network(config.replace(centroid_point_xyz=False)).category.layers[0].linear.in_features == config.feature_channels
+
+
 def test_detached_offsets_learn_from_the_offset_loss_alone():
     """With ``centroid_detach_offset`` the maps are unchanged but the category (Dice) loss no longer
     reaches the offsets; without it, it does."""

@@ -135,6 +135,10 @@ class ModelConfig:
     # them, through the boxes' edges, is several times the offset loss's and points its own way;
     # detached, they learnt no faster here: docs/BENCHMARKS.md)
     centroid_detach_offset: bool = False
+    # centroid head: its MLP also sees each point's position from the middle of the block's cube
+    # grid (metres), so an offset can depend on where the point lies without the backbone carrying
+    # that (the backbones fine-tuned here barely respond to the x / y input features: docs/BENCHMARKS.md)
+    centroid_point_xyz: bool = False
     flatten_widths: tuple[int, ...] = (32, 32)
     score_widths: tuple[int, ...] = (64, 32)
     semantic_widths: tuple[int, ...] = (64,)

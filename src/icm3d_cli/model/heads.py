@@ -76,12 +76,13 @@ class CentroidProjectHead(nn.Module):
     maps to the offsets."""
 
     def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch",
-                 box_margin: float = 0.0, detach_offset: bool = False) -> None:
+                 box_margin: float = 0.0, detach_offset: bool = False, point_xyz: bool = False) -> None:
         super().__init__()
         self.num_cubes = num_cubes
         self.box_margin = box_margin
         self.detach_offset = detach_offset
-        self.layers = mlp(in_channels, widths, norm=norm)
+        self.point_xyz = point_xyz
+        self.layers = mlp(in_channels + (3 if point_xyz else 0), widths, norm=norm)
         self.layers.append(LinearBN(widths[-1], 7, bn=False, relu=False))  # offset 3, half-width 3, objectness 1
         with torch.no_grad():  # start at offset 0 and a box of half a cube more than the least
             last = self.layers[-1].linear
@@ -91,6 +92,9 @@ class CentroidProjectHead(nn.Module):
             last.bias[6].zero_()
 
     def forward(self, feats: torch.Tensor, nb) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if self.point_xyz:
+            middle = nb.grid_min + 0.5 * self.num_cubes * nb.cube_size  # (B, 3)
+            feats = torch.cat([feats, (nb.xyz - middle[:, None, :]).to(feats.dtype)], dim=-1)
         out = run(self.layers, feats).float()
         offset, objectness = out[..., :3], out[..., 6:7]
         half = F.softplus(out[..., 3:6]) + (MIN_HALF_WIDTH if self.training else MIN_HALF_WIDTH + self.box_margin)
@@ -198,7 +202,7 @@ def build_category_head(config: ModelConfig) -> nn.Module:
         return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
     if config.paradigm == "project" and config.project_head == "centroid":
         return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm,
-                                   config.centroid_box_margin, config.centroid_detach_offset)
+                                   config.centroid_box_margin, config.centroid_detach_offset, config.centroid_point_xyz)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)
