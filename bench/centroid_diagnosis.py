@@ -25,7 +25,10 @@ and over all instance points the spread (standard deviation) of predicted and tr
 correlation per axis, and the offset loss (L1 summed over x, y, z) against that of offset 0. The
 correlation per axis of the true offsets with the offsets to the block's grid centre is what a
 predictor that knows nothing but the block's middle reaches (objects mostly lie inside their
-block, so the points near one edge tend to have offsets away from it).
+block, so the points near one edge tend to have offsets away from it). ``--feature-shift D`` also
+reruns each block with its x, y and z input features (block-local coordinates; the neighbourhoods
+unchanged) moved by D metres, one at a time, and prints the mean change of the offsets per axis
+(rows: the feature moved): how much the offsets respond to where a point is in its block.
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ def main() -> None:
     ap.add_argument("--blocks", type=int, default=50, help="blocks sampled per scan")
     ap.add_argument("--radii", default="0.1,0.2,0.3")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--feature-shift", type=float, default=0.0,
+                    help="also shift the x, y, z input features (block-local, metres) by this much, one at a time")
     args = ap.parse_args()
     radii = [float(r) for r in args.radii.split(",") if r]
 
@@ -76,6 +81,7 @@ def main() -> None:
     per: dict[str, list] = {"objectness": [], "lit": [], "err_cubes": [], "err_m": [], "err_m_zero": [], "half": [], "held": [],
                             "within": [], "taken": []}
     background = {"stuff": [], "unlabelled": []}
+    response: list[np.ndarray] = []  # per block (3, 3): mean |change of offset| per shifted feature, per axis
     offsets: list[np.ndarray] = []  # (n, 9): predicted, true and block-centre offset of instance points
     rng = np.random.default_rng(0)
     for ref in data.scenes_in(rooms):
@@ -86,13 +92,22 @@ def main() -> None:
             nb = compute_neighbourhoods(block.xyz, model.config)
             with torch.inference_mode():
                 out = model.network(torch.from_numpy(block.features)[None], nb)
+            inside = block.instance > 0
+            if args.feature_shift > 0 and inside.any():
+                rows = []
+                for ax in range(3):  # features 0..2 are the block-local x, y, z
+                    moved = block.features.copy()
+                    moved[:, ax] += args.feature_shift
+                    with torch.inference_mode():
+                        shifted = model.network(torch.from_numpy(moved)[None], nb).offset[0].float().numpy()
+                    rows.append(np.abs(shifted - out.offset[0].float().numpy())[inside].mean(axis=0))
+                response.append(np.stack(rows))
             obj = torch.sigmoid(out.objectness[0, :, 0].float()).numpy()
             centre = block.xyz + out.offset[0].float().numpy()
             proj = torch.sigmoid(out.proj_logits[0].float()).numpy()  # (N, 3, Ns)
             grid_min, cube_size = nb.grid_min[0].numpy(), nb.cube_size[0].numpy()
             target = build_targets(block.xyz, block.instance, block.semantic, target_config)
             lit = obj >= LIT
-            inside = block.instance > 0
             grid_centre = grid_min + ns * cube_size / 2
             offsets.append(np.concatenate([centre[inside] - block.xyz[inside], target.offset.numpy()[inside],
                                            grid_centre - block.xyz[inside]], axis=1))
@@ -137,6 +152,7 @@ def main() -> None:
         "held_by_centroid_cube_mean": float(np.mean(per["held"])),
         "within_radius_median": dict(zip(map(str, radii), np.median(per["within"], axis=0).tolist())),
         "others_within_radius_median": dict(zip(map(str, radii), np.median(per["taken"], axis=0).tolist())),
+        **({"offset_response_to_feature_shift": np.mean(response, axis=0).tolist()} if response else {}),
         "background_lit_share_mean": {k: float(np.mean(v)) if v else None for k, v in background.items()},
     }
     print(f"{args.model} on {args.data} {args.rooms}: {summary['instances']} instances")
