@@ -34,6 +34,21 @@ def add_model_data_arguments(parser: argparse.ArgumentParser, class_map: bool = 
         parser.add_argument("--map", choices=sorted(MAPS), default=None)
 
 
+def training_samplers(args: argparse.Namespace, config, scans: int) -> list:
+    """Block samplers with training augmentation over the first ``scans`` scans of ``--data`` /
+    ``--rooms``, each scan as training sees it (stuff classes background), cut as ``config``'s
+    model cuts blocks."""
+    from icm3d_cli.data.blocks import AugmentConfig, BlockSampler
+    from icm3d_cli.data.datasets import open_dataset
+    from icm3d_cli.pipeline.models import block_config_for
+    from icm3d_cli.pipeline.train_data import training_scan
+
+    data = open_dataset(args.data, seed=args.synthetic_seed)
+    rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
+    return [BlockSampler(training_scan(ref.load(), data.stuff, False), block_config_for(config), AugmentConfig())
+            for ref in list(data.scenes_in(rooms))[:scans]]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_model_data_arguments(parser)

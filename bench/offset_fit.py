@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from eval_model import add_model_data_arguments  # noqa: E402
+from eval_model import add_model_data_arguments, training_samplers  # noqa: E402
 
 
 def main() -> None:
@@ -36,26 +36,18 @@ def main() -> None:
 
     import torch
 
-    from icm3d_cli.data.blocks import AugmentConfig, BlockSampler
-    from icm3d_cli.data.datasets import open_dataset
     from icm3d_cli.model.checkpoint import load_model
     from icm3d_cli.model.losses import centroid_losses
     from icm3d_cli.model.neighbours import compute_batch
     from icm3d_cli.model.targets import build_targets
-    from icm3d_cli.pipeline.models import block_config_for
-    from icm3d_cli.pipeline.train_data import training_scan
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
     net, config = load_model(args.model)
     if config.project_head != "centroid":
         raise SystemExit("offset_fit: the model has no centroid project head")
-    data = open_dataset(args.data, seed=args.synthetic_seed)
-    rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
-    scenes = list(data.scenes_in(rooms))[:4]
+    samplers = training_samplers(args, config, scans=4)
     rng = np.random.default_rng(0)
-    samplers = [BlockSampler(training_scan(ref.load(), data.stuff, False), block_config_for(config), AugmentConfig())
-                for ref in scenes]
 
     def batch(n: int):
         blocks = [samplers[i % len(samplers)].sample(rng) for i in range(n)]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from eval_model import add_model_data_arguments  # noqa: E402
+from eval_model import add_model_data_arguments, training_samplers  # noqa: E402
 
 
 def main() -> None:
@@ -32,14 +32,10 @@ def main() -> None:
     import torch
     import torch.nn.functional as F
 
-    from icm3d_cli.data.blocks import AugmentConfig, BlockSampler
-    from icm3d_cli.data.datasets import open_dataset
     from icm3d_cli.model.checkpoint import load_model
     from icm3d_cli.model.losses import compute_losses
     from icm3d_cli.model.neighbours import compute_batch
     from icm3d_cli.model.targets import build_targets
-    from icm3d_cli.pipeline.models import block_config_for
-    from icm3d_cli.pipeline.train_data import training_scan
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -47,13 +43,8 @@ def main() -> None:
     if config.project_head != "centroid":
         raise SystemExit("offset_gradients: the model has no centroid project head")
     net.train()
-    data = open_dataset(args.data, seed=args.synthetic_seed)
-    rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
     rng = np.random.default_rng(0)
-    blocks = []
-    for ref in list(data.scenes_in(rooms))[: args.scans]:
-        sampler = BlockSampler(training_scan(ref.load(), data.stuff, False), block_config_for(config), AugmentConfig())
-        blocks += [sampler.sample(rng) for _ in range(args.blocks)]
+    blocks = [sampler.sample(rng) for sampler in training_samplers(args, config, args.scans) for _ in range(args.blocks)]
     nb = compute_batch([b.xyz for b in blocks], config)
     targets = [build_targets(b.xyz, b.instance, b.semantic, config) for b in blocks]
     out = net(torch.from_numpy(np.stack([b.features for b in blocks])), nb)
