@@ -258,7 +258,10 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
     out = tmp_path / "out"
     args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
             "-o", str(out), "--workers", "2"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # a test run started in the background by a non-interactive shell (`cmd &`) has SIGINT
+    # ignored, and the command would inherit that: give it the default disposition a terminal has
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not list(out.glob("*.icm3d.json")):
