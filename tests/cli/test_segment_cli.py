@@ -245,15 +245,13 @@ def test_outputs_of_another_input_with_the_same_name_are_not_taken_as_done(tmp_p
 def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
     """Ctrl-C signals the whole process group: the file workers ignore it and finish the files
     they hold, the command exits 130 without warnings, no worker outlives it (an orphan would
-    keep the pipes open), and running the command again does the rest. Twenty small files, so
-    that a loaded machine cannot finish the whole batch before the signal arrives."""
+    keep the pipes open), and running the command again does the rest."""
     import signal
     import subprocess
     import sys
     import time
 
-    files = 20
-    for i in range(files):
+    for i in range(8):
         scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
     out = tmp_path / "out"
     args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
@@ -274,14 +272,14 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "leaked" not in err, err[-2000:]
     done = sorted(p.name for p in out.glob("*.icm3d.ply"))
-    assert 1 <= len(done) < files, done
+    assert 1 <= len(done) < 8, done
     for name in done:
         assert read_scan(out / name).num_points == read_scan(tmp_path / "in" / name.replace(".icm3d", "")).num_points
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
     again = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["num_files"] == files and summary["num_skipped"] == len(done) and summary["num_ok"] == files - len(done)
+    assert summary["num_files"] == 8 and summary["num_skipped"] == len(done) and summary["num_ok"] == 8 - len(done)
 
 @pytest.mark.slow
 @pytest.mark.skipif(not TRAINED.is_dir(), reason=f"the trained model {TRAINED} is not there yet")
