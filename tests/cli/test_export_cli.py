@@ -19,7 +19,8 @@ def run(*args):
 @pytest.fixture(scope="module", params=["batch", "block", "centroid"])
 def model(tmp_path_factory, request):
     """A BatchNorm model (folded on export), a per-block-norm one (``BlockNorm`` in the graph) and
-    one with the centroid project head (its maps drawn from the block grid inside the graph).
+    one with the centroid project head (its maps drawn from the block grid inside the graph, and
+    each point's place on that grid fed to it: ``centroid_point_xyz``).
 
     The latter's affine weights are drawn at random, as training leaves them: with the fresh
     all-ones / all-zeros ones, torch's TorchScript-based ONNX exporter merges the identical
@@ -29,7 +30,8 @@ def model(tmp_path_factory, request):
 
     from icm3d_cli.model.checkpoint import load_model, save_model
 
-    changes = {"project_head": "centroid"} if request.param == "centroid" else {"norm": request.param}
+    changes = ({"project_head": "centroid", "centroid_point_xyz": True} if request.param == "centroid"
+               else {"norm": request.param})
     folder = make_model_folder(tmp_path_factory.mktemp("m") / "net", candidates=False, seed=3, **changes)
     if request.param == "block":
         net, config = load_model(folder)

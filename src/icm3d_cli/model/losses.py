@@ -26,7 +26,7 @@
   same size for every point, so it drives each offset to the *median* of what the point's
   features allow, and with many small objects in a block that median is about 0 in x and y (the
   offsets learnt there stayed at 0, docs/BENCHMARKS.md); under Huber the pull grows with the
-  error, towards the mean.
+  error, towards the mean (which helped a little on its own and not beside the other terms).
   Dice trains the drawn maps only where a box edge lies near a positive column; the offset loss
   gives every instance point a dense target from the first step.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
