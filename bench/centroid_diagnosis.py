@@ -28,7 +28,9 @@ predictor that knows nothing but the block's middle reaches (objects mostly lie 
 block, so the points near one edge tend to have offsets away from it). ``--feature-shift D`` also
 reruns each block with its x, y and z input features (block-local coordinates; the neighbourhoods
 unchanged) moved by D metres, one at a time, and prints the mean change of the offsets per axis
-(rows: the feature moved): how much the offsets respond to where a point is in its block.
+(rows: the feature moved): how much the offsets respond to where a point is in its block through
+the features (a head with ``model.centroid_point_xyz`` also reads the place from the
+neighbourhoods, which stay put, so for it this measures the feature path alone).
 """
 
 from __future__ import annotations
