@@ -122,7 +122,7 @@ def ablation_section(abl: dict) -> list[str]:
                                                  for r in rates.values()) + " |")
     if abl.get("accuracy"):
         lines += ["", "Accuracy on the 4 held-out synthetic rooms (class-agnostic %), each run 400 steps from "
-                  "models/indoor-synthetic with a fresh category head (configs/ablation-ns.toml):", "",
+                  "models/indoor-synthetic-v1 with a fresh category head (configs/ablation-ns.toml):", "",
                   "| run | paradigm | Ns | AP | AP50 | AP25 | mCov | mPrec | mRec | training (min) |", "|---|---|---|---|---|---|---|---|---|---|"]
         for name, r in abl["accuracy"].items():
             lines.append(f"| {name} | {r['paradigm']} | {r['Ns']} | " + " | ".join(pct(r[k]) for k in ("AP", "AP50", "AP25", "mCov", "mPrec", "mRec"))

@@ -238,3 +238,27 @@ def test_block_norm_model_fine_tuned_from_a_batch_norm_one_trains_and_segments(p
     padded, _ = segment_scan(scan, model, SegmentOptions(pad_blocks=True))
     assert len(seg.instance) == 20000
     np.testing.assert_array_equal(seg.instance, padded.instance)
+
+
+def test_the_fine_tune_config_is_the_default_model_and_copies_all_of_it():
+    """``configs/finetune-indoor-synthetic.toml`` (docs/custom-data.md) builds the shipped default
+    model's network and decoding exactly, so ``--init`` copies every tensor of it: a fine-tune
+    starts where the default model is, not with a fresh instance head."""
+    from pathlib import Path
+
+    from icm3d_cli.config import resolve_config
+    from icm3d_cli.model.checkpoint import load_model
+    from icm3d_cli.model.network import build_network
+    from icm3d_cli.pipeline.init_weights import init_from_model
+    from icm3d_cli.pipeline.models import DEFAULT_MODEL, resolve_model
+
+    config = resolve_config(Path("configs/finetune-indoor-synthetic.toml"), [])
+    assert config.run.init_from == DEFAULT_MODEL
+    shipped_net, shipped = load_model(resolve_model(DEFAULT_MODEL))
+    model = config.with_data_classes(shipped.class_names).model
+    assert model == shipped
+    network = build_network(model)
+    report = init_from_model(network, list(model.class_names), config.run.init_from, (), model.feature_names)
+    assert report.fresh == () and report.classes_matched == tuple(shipped.class_names)
+    for name, value in shipped_net.state_dict().items():
+        assert torch.equal(network.state_dict()[name], value), name
