@@ -7,7 +7,7 @@
 
 ``segment`` keeps the order of the points; points with non-finite coordinates get instance 0,
 semantic -1, score 0. Options are those of :class:`~icm3d_cli.pipeline.segment.SegmentOptions`
-(``score_threshold``, ``nms_iou``, ``min_points``, ``block_size``, ``stride``, ``voxel_size``,
+(``score_threshold``, ``nms_iou``, ``min_points``, ``scan_min_points``, ``block_size``, ``stride``, ``voxel_size``,
 ``scale``...). A scan's blocks can be shared with helper processes:
 ``with api.BlockWorkers(model, 1) as helpers: api.segment(xyz, model=model, workers=helpers)``
 gives the same result on two cores in less time (``segment_files`` takes ``workers=`` too; the

@@ -285,8 +285,8 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
 @pytest.mark.skipif(not TRAINED.is_dir(), reason=f"the trained model {TRAINED} is not there yet")
 def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
     """The shipped model on the example room (seed 9001, never trained on) finds objects: at least
-    a quarter of the furniture instances at IoU >= 0.5 (the first CPU model finds 4 of 14; an
-    untrained one finds none). Raise the bar as the shipped model improves."""
+    35 % of the furniture instances at IoU >= 0.5 (the default model finds 6 of 14, the first one,
+    indoor-synthetic-v1, 4; an untrained one none). Raise the bar as the shipped model improves."""
     from icm3d_cli.data.classes import INDOOR_STUFF
 
     room = REPO / "examples" / "room.ply"
@@ -306,7 +306,7 @@ def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
         ids, counts = np.unique(pred_inst[mask & (pred_inst > 0)], return_counts=True)
         if len(ids) and counts.max() / np.sum(mask | (pred_inst == ids[counts.argmax()])) >= 0.5:
             found += 1
-    assert total > 0 and found / total >= 0.25, f"found {found} of {total} objects"
+    assert total > 0 and found / total >= 0.35, f"found {found} of {total} objects"
 
 
 def test_the_real_entry_point_exits_with_the_right_code_after_torch_is_loaded(tmp_path, model):

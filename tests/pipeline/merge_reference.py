@@ -13,8 +13,10 @@ from icm3d_cli.scan import InstanceInfo, Segmentation
 
 
 def reference_merge(xyz: np.ndarray, blocks: list[BlockPrediction], num_classes: int,
-                    voxel_size: float, overlap_threshold: float, min_points: int) -> Segmentation:
+                    voxel_size: float, overlap_threshold: float, min_points: int,
+                    scan_min_points: int | None = None) -> Segmentation:
     n = len(xyz)
+    scan_min = min_points if scan_min_points is None else scan_min_points
     # rule 1: voxels as tuples of floor((p - finite_min) / size)
     finite = [all(math.isfinite(float(c)) for c in p) for p in xyz]
     fin_pts = [tuple(float(c) for c in xyz[i]) for i in range(n) if finite[i]]
@@ -110,7 +112,7 @@ def reference_merge(xyz: np.ndarray, blocks: list[BlockPrediction], num_classes:
 
     winner = resolve(votes)
     size = Counter(winner.values())
-    small = {s for s in range(1, next_id) if size.get(s, 0) < min_points}
+    small = {s for s in range(1, next_id) if size.get(s, 0) < scan_min}
     if any(s in small for _, s, _ in votes):
         winner = resolve([v for v in votes if v[1] not in small])
 

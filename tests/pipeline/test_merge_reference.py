@@ -32,6 +32,8 @@ def random_blocks(seed: int) -> tuple[np.ndarray, list[BlockPrediction], dict]:
     settings = dict(voxel_size=float(rng.choice([0.05, 0.1, 0.2])),
                     overlap_threshold=float(rng.choice([0.1, 0.25, 0.5])),
                     min_points=int(rng.choice([1, 5, 15])))
+    if seed % 3 == 0:  # the whole-scan minimum apart from the blocks' one
+        settings["scan_min_points"] = int(rng.choice([1, 20, 60]))
     return xyz, blocks, settings
 
 

@@ -167,6 +167,16 @@ def test_options_are_checked_and_resolved(model_folder):
     assert SegmentOptions(voxel_size=0.0).resolved(model)["voxel_size"] == 0.0
     assert settings["score_threshold"] == 0.5 and settings["nms_iou"] == model.config.nms_iou
     assert settings["points_per_block"] == model.config.points_per_block
+    # the merged instances' minimum: the option, else the model's, where 0 means min_points
+    with pytest.raises(UsageError, match="scan-min-points"):
+        SegmentOptions(scan_min_points=-1)
+    assert model.config.scan_min_points == 0
+    assert SegmentOptions().resolved(model)["scan_min_points"] == model.config.min_points
+    assert SegmentOptions(min_points=7).resolved(model)["scan_min_points"] == 7
+    assert SegmentOptions(min_points=7, scan_min_points=50).resolved(model)["scan_min_points"] == 50
+    strict = replace(model, config=model.config.replace(scan_min_points=100))
+    assert SegmentOptions(min_points=7).resolved(strict)["scan_min_points"] == 100
+    assert SegmentOptions(scan_min_points=0, min_points=7).resolved(strict)["scan_min_points"] == 7
 
 
 def test_bf16_precision_runs_and_labels_every_point(model_folder):

@@ -72,7 +72,8 @@ def segment(
     stride: Annotated[float | None, typer.Option("--stride", help="Block stride in metres (default: the model's, usually 0.5).")] = None,
     score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3).")] = None,
     nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's, usually 0.3).")] = None,
-    min_points: Annotated[int | None, typer.Option("--min-points", help="Drop instances of fewer network points (voxels) (default: the model's).")] = None,
+    min_points: Annotated[int | None, typer.Option("--min-points", help="Drop block instances of fewer network points (voxels) (default: the model's).")] = None,
+    scan_min_points: Annotated[int | None, typer.Option("--scan-min-points", help="Drop merged instances of fewer network points (voxels); 0: --min-points (default: the model's, 100 for indoor-synthetic).")] = None,
     voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models).")] = None,
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
@@ -104,7 +105,7 @@ def segment(
         from icm3d_cli.pipeline.segment_batch import BatchOptions, plan_jobs
 
         options = SegmentOptions(block_size=block_size, stride=stride, score_threshold=score_threshold, nms_iou=nms_iou,
-                                 min_points=min_points, voxel_size=voxel_size, scale=scale)
+                                 min_points=min_points, scan_min_points=scan_min_points, voxel_size=voxel_size, scale=scale)
         batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
                              color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads,
                              block_workers=block_workers or 0)

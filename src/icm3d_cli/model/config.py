@@ -159,6 +159,10 @@ class ModelConfig:
     score_threshold: float = 0.3
     mask_threshold: float = 0.5
     min_points: int = 10
+    # whole scans: merged instances with fewer (thinned) points than this are dropped and their
+    # points vote again (merge rule 8); 0 = min_points. Most pieces of objects cut by the blocks
+    # end there (docs/BENCHMARKS.md, "A new default model")
+    scan_min_points: int = 0
     nms_iou: float = 0.3
     nms: str = "greedy"
     max_candidates: int = 500
@@ -180,6 +184,8 @@ class ModelConfig:
             raise ConfigError(f"paradigm: must be one of {', '.join(PARADIGMS)}, got {self.paradigm!r}")
         if self.candidates not in ("score", "votes"):
             raise ConfigError(f"candidates: must be score or votes, got {self.candidates!r}")
+        if self.scan_min_points < 0:
+            raise ConfigError(f"scan_min_points: must be >= 0, got {self.scan_min_points}")
         if self.vote_radius < 0:
             raise ConfigError(f"vote_radius: must be >= 0, got {self.vote_radius}")
         if self.nms not in NMS_KINDS:

@@ -36,8 +36,9 @@ Rules (the naive reference in ``tests/pipeline/merge_reference.py`` follows the 
    a plain majority would tie). A point takes the id of the largest summed weight; ties go to
    the id its voxel holds for the point's class (rule 3) if that is among the tied, else to the
    lowest (earliest) id. Points with no vote get 0 (their blocks saw no instance there).
-8. **Small ids.** Ids that win fewer than ``min_points`` points lose all their votes and the votes
-   are counted again (one more pass suffices: the other ids only gain points from it).
+8. **Small ids.** Ids that win fewer than ``scan_min_points`` points (``min_points`` unless given)
+   lose all their votes and the votes are counted again (one more pass suffices: the other ids
+   only gain points from it).
 9. **Output.** Ids are renumbered 1..K by their first point in scan order (so numbering does not
    depend on the order of the blocks; the grouping itself may, as in SGPN). An instance's score
    is the mean score of its block instances weighted by their point counts; a point's score is its
@@ -397,9 +398,10 @@ def _segmentation(state: _State, raw: np.ndarray, semantic: np.ndarray) -> Segme
 def merge_blocks(xyz: np.ndarray, blocks: Iterable[BlockPrediction], num_classes: int,
                  voxel_size: float = DEFAULT_VOXEL_SIZE,
                  overlap_threshold: float = DEFAULT_OVERLAP_THRESHOLD,
-                 min_points: int = DEFAULT_MIN_POINTS) -> Segmentation:
+                 min_points: int = DEFAULT_MIN_POINTS, scan_min_points: int | None = None) -> Segmentation:
     """One labelling of the scan ``xyz (N, 3)`` (any float dtype) from its blocks' predictions,
-    read once in the given order (a generator is fine); see the module docstring for the rules."""
+    read once in the given order (a generator is fine); see the module docstring for the rules
+    (``min_points``: rule 4 and, unless ``scan_min_points`` is given, rule 8)."""
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"xyz must be (N, 3), got {xyz.shape}")
@@ -408,8 +410,9 @@ def merge_blocks(xyz: np.ndarray, blocks: Iterable[BlockPrediction], num_classes
     if not 0.0 < overlap_threshold <= 1.0:
         raise ValueError("overlap_threshold must lie in (0, 1]")
     min_points = max(int(min_points), 1)
+    scan_min_points = min_points if scan_min_points is None else max(int(scan_min_points), 1)
     state = _new_state(xyz, num_classes, voxel_size)
     for block in blocks:
         _merge_block(state, block, overlap_threshold, min_points)
     semantic = _semantic(state)
-    return _segmentation(state, _final_ids(state, semantic, min_points), semantic)
+    return _segmentation(state, _final_ids(state, semantic, scan_min_points), semantic)

@@ -37,7 +37,7 @@ MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) 
 UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
 
 
-_INTEGER_OPTIONS = ("min_points", "batch_size", "seed")
+_INTEGER_OPTIONS = ("min_points", "scan_min_points", "batch_size", "seed")
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,7 @@ class SegmentOptions:
     score_threshold: float | None = None
     nms_iou: float | None = None
     min_points: int | None = None
+    scan_min_points: int | None = None
     voxel_size: float | None = None
     merge_voxel_size: float = 0.05
     merge_overlap: float = 0.2
@@ -99,6 +100,8 @@ class SegmentOptions:
                 raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
         if self.min_points is not None and self.min_points < 1:
             raise UsageError(f"--min-points must be at least 1, got {self.min_points}")
+        if self.scan_min_points is not None and self.scan_min_points < 0:
+            raise UsageError(f"--scan-min-points must be at least 0, got {self.scan_min_points}")
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise UsageError(f"--scale must be a positive number, got {self.scale}")
         if self.batch_size < 1:
@@ -119,6 +122,7 @@ class SegmentOptions:
             "score_threshold": cfg.score_threshold if self.score_threshold is None else self.score_threshold,
             "nms_iou": cfg.nms_iou if self.nms_iou is None else self.nms_iou,
             "min_points": self.min_instance_points(model),
+            "scan_min_points": self.scan_min_instance_points(model),
             "mask_threshold": cfg.mask_threshold,
             "merge_voxel_size": self.merge_voxel_size,
             "merge_overlap": self.merge_overlap,
@@ -145,6 +149,12 @@ class SegmentOptions:
 
     def min_instance_points(self, model: Model) -> int:
         return int(model.config.min_points if self.min_points is None else self.min_points)
+
+    def scan_min_instance_points(self, model: Model) -> int:
+        """The least points of a merged instance: this option, else the model's, where 0 means
+        ``min_instance_points``."""
+        value = model.config.scan_min_points if self.scan_min_points is None else self.scan_min_points
+        return int(value) or self.min_instance_points(model)
 
 
 DENSE_CELLS_PER_POINT = 8  # voxel_thin uses a lookup table while the grid has at most this many cells per point
@@ -283,7 +293,8 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     blocks = _block_predictions(model, sub, options, timings, progress, workers)
     t0 = time.perf_counter()
     merged = merge_blocks(sub.xyz, blocks, model.config.num_classes, voxel_size=options.merge_voxel_size,
-                          overlap_threshold=options.merge_overlap, min_points=options.min_instance_points(model))
+                          overlap_threshold=options.merge_overlap, min_points=options.min_instance_points(model),
+                          scan_min_points=options.scan_min_instance_points(model))
     timings["merge"] = time.perf_counter() - t0 - timings["windows"]  # merging runs interleaved with the blocks
     t0 = time.perf_counter()
     instance[finite] = merged.instance[owner]
