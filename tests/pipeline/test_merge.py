@@ -297,11 +297,11 @@ def test_small_ids_give_their_points_to_the_next_best_vote() -> None:
     assert [(i.class_id, i.num_points) for i in seg.instances] == [(2, 14)]
 
 
-
 def test_scan_min_points_drops_small_merged_ids_but_not_the_blocks_instances() -> None:
     """Rule 8 with its own minimum: a 6-point block instance passes ``min_points`` 4 (rule 4) and
     its id is kept by default, dropped with ``scan_min_points`` 8, its points taking their other
-    vote; ``scan_min_points`` does not change rule 4 (a 6-point id survives a minimum of 6)."""
+    vote; ``scan_min_points`` does not change rule 4 (``min_points`` 8 drops the block instance
+    even with a scan minimum of 1)."""
     xyz = lattice(10)  # points 0..19
     piece = block(np.arange(14, 20), np.ones(6), [1])  # an id of its own: other class than the big one
     big = block(np.arange(20), np.ones(20), [2])
@@ -315,7 +315,8 @@ def test_scan_min_points_drops_small_merged_ids_but_not_the_blocks_instances() -
     only_big = merge(xyz, blocks, min_points=4, scan_min_points=8)
     assert [(i.class_id, i.num_points) for i in only_big.instances] == [(2, 20)]
     assert (only_big.instance == 1).all()
-    assert merge(xyz, [piece], min_points=8).instances == []  # min_points alone: rule 4 drops it
+    assert merge(xyz, [piece], min_points=8, scan_min_points=1).instances == []  # rule 4 drops it anyway
+
 
 def test_from_instances_builds_the_label_rows() -> None:
     class Inst:
