@@ -160,8 +160,8 @@ class ModelConfig:
     mask_threshold: float = 0.5
     min_points: int = 10
     # whole scans: merged instances with fewer (thinned) points than this are dropped and their
-    # points vote again (merge rule 8); 0 = min_points. Most pieces of objects cut by the blocks
-    # end there (docs/BENCHMARKS.md, "A new default model")
+    # points vote again (merge rule 8); 0 = min_points. It drops small pieces that blocks cut off
+    # objects (precision on the tuning scans: docs/BENCHMARKS.md, "A new default model")
     scan_min_points: int = 0
     nms_iou: float = 0.3
     nms: str = "greedy"
