@@ -1,18 +1,21 @@
 """Per-block timings of the ICM-3D model on this CPU (not a test; prints a table).
 
     .venv/bin/python bench/bench_block.py [--points 4096] [--repeat 30] [--threads 2] [--no-memory] [--glibc-malloc]
+                                          [--model models/indoor-synthetic]
 
 For one synthetic block (a 1 m x 1 m column: floor, a wall, a few boxes) it times, in milliseconds
 (median and min over ``--repeat`` runs; the machine may be shared, so the min is the steadier figure):
 
 - neighbourhoods: FPS (Open3D), ball queries, 3-NN, cube-centre kNN (pykdtree; the cube kNN
-  also with Open3D's core search for comparison), and the naive pure-torch version (cdist/topk,
-  Python-loop FPS);
+  also with Open3D's core search for comparison), the whole set without the cube kNN (what
+  decoding by votes needs), and the naive pure-torch version (cdist/topk, Python-loop FPS);
 - backbone, each head, and the whole network: BatchNorm-folded fp32, folded bf16 (pure bf16
   weights), unfolded eval fp32, per-block normalisation (``model.norm = "block"``, which does not
   fold), and the naive textbook forward (explicit grouping, gathered means);
 - decode of oracle-like predictions (a few dozen candidates) and of a confused model (500 cap);
-- totals per block: neighbourhoods + network + project heads (fp32 and bf16), flatten, naive;
+- totals per block: neighbourhoods + network + project heads (fp32 and bf16), flatten, naive, and
+  the vote-decoding path (no cube kNN, no cube score head); with ``--model``, that model's
+  network (its trained weights, folded) with and without the cube kNN / score head;
 - peak memory above the set-up, per pipeline (each run in a forked child, ``ru_maxrss``);
 - minor page faults per network forward.
 
@@ -39,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 from icm3d_cli.allocator import keep_freed_memory  # noqa: E402
 from icm3d_cli.model import neighbours as nbm  # noqa: E402
 from icm3d_cli.model import reference as ref  # noqa: E402
+from icm3d_cli.model.checkpoint import load_model  # noqa: E402
 from icm3d_cli.model.config import ModelConfig  # noqa: E402
 from icm3d_cli.model.decode import DecodeSettings, decode_block  # noqa: E402
 from icm3d_cli.model.fold import to_inference  # noqa: E402
@@ -178,6 +182,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-memory", action="store_true")
+    ap.add_argument("--model", help="also time this model folder's network (e.g. models/indoor-synthetic)")
     ap.add_argument("--memory-case", help=argparse.SUPPRESS)
     ap.add_argument("--glibc-malloc", action="store_true", help="keep glibc's malloc defaults (the CLI changes them)")
     args = ap.parse_args()
@@ -216,7 +221,10 @@ def main() -> None:
     add("nb: cube-centre 32-NN (8000 cubes)", lambda: nbm.knn(xyz, centres, config.cube_neighbours))
     add("nb: cube-centre 32-NN, Open3D core search (comparison)", lambda: open3d_knn(xyz, centres, config.cube_neighbours))
     nb_fast = add("neighbourhoods (compiled, total)", lambda: nbm.compute_neighbourhoods(xyz, config))
+    nb_lean = add("neighbourhoods (compiled, no cube kNN: vote decoding)",
+                  lambda: nbm.compute_neighbourhoods(xyz, config, cubes=False))
     nb_naive = add("neighbourhoods (naive torch cdist/topk)", lambda: ref.neighbourhoods_naive(xyz, config), max(3, r // 10))
+    lean = nbm.compute_neighbourhoods(xyz, config, cubes=False)
 
     # ---- networks
     base = {p: _warm_bn(build_network(c), feats, nb) for p, c in configs.items()}
@@ -237,6 +245,18 @@ def main() -> None:
             add(f"head semantic ({prec})", lambda: net.semantic(pf))
         totals[prec] = {p: add(f"network {p} ({prec}, folded, + sigmoid/softmax)", lambda n=n: infer(n, feats, nb))
                         for p, n in by_paradigm.items()}
+    net_lean = add("network project (fp32, folded, no score head: vote decoding)",
+                   lambda: infer(nets["fp32"]["project"], feats, lean))
+    shipped = {}
+    if args.model:
+        net_m, config_m = load_model(args.model)
+        net_m, name = to_inference(net_m), Path(args.model).name
+        shipped["full"] = add(f"network of {name} (fp32, folded)", lambda: infer(net_m, feats, nb))
+        lean_m = nbm.compute_neighbourhoods(xyz, config_m, cubes=False)
+        shipped["lean"] = add(f"network of {name} (fp32, folded, no score head)", lambda: infer(net_m, feats, lean_m))
+        shipped["nb"] = add(f"neighbourhoods of {name} (no cube kNN)",
+                            lambda: nbm.compute_neighbourhoods(xyz, config_m, cubes=False))
+        shipped["candidates"] = DecodeSettings.from_config(config_m).candidates
     nb2 = nbm.stack_neighbourhoods([nb, nb])
     f2 = torch.cat([feats, feats])
     faults = {}
@@ -285,6 +305,15 @@ def main() -> None:
                          ("fp32 project, BN unfolded", unfolded),
                          ("fp32 project, model.norm=block", block_norm)]:
         print(f"{label.ljust(width)}{nb_fast[0] + net_t[0]:11.2f}{nb_fast[1] + net_t[1]:9.2f}")
+    label = "fp32 project, vote decoding (no cube kNN / score head)"
+    print(f"{label.ljust(width)}{nb_lean[0] + net_lean[0]:11.2f}{nb_lean[1] + net_lean[1]:9.2f}")
+    if shipped:
+        for kind, nb_t in (("full", nb_fast), ("lean", shipped["nb"])):
+            label = f"fp32 {Path(args.model).name}, " + ("with cube kNN / score head" if kind == "full" else
+                                                          "no cube kNN / score head")
+            print(f"{label.ljust(width)}{nb_t[0] + shipped[kind][0]:11.2f}{nb_t[1] + shipped[kind][1]:9.2f}")
+        print(f"# {Path(args.model).name} decodes with candidates = {shipped['candidates']!r}: icm3d runs it "
+              + ("without the cube kNN / score head" if shipped["candidates"] == "votes" else "with them"))
     print(f"{'naive pure torch (cdist/topk + textbook net)'.ljust(width)}{nb_naive[0] + naive_net[0]:11.2f}{nb_naive[1] + naive_net[1]:9.2f}")
     print(f"{'decode, oracle-like (target <= 20 ms)'.ljust(width)}{dec[0]:11.2f}{dec[1]:9.2f}")
     print(f"\nminor page faults per fp32 project forward: batch 1 {faults[1]:.0f}, batch 2 {faults[2]:.0f}")

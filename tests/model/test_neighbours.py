@@ -112,6 +112,21 @@ def test_pointnet_neighbourhoods_have_no_levels_and_stack():
     assert nb.select(1).xyz.shape == (1, 512, 3)
 
 
+@pytest.mark.parametrize("rows", [None, 1024])
+def test_without_cubes_only_the_cube_table_is_left_out(rows):
+    """``cubes=False`` (a decoder that reads no cube scores): an empty ``(1, 0, Kc)`` cube table,
+    every other tensor as with it, for full and for distinct-row (padded) blocks alike."""
+    xyz, *_ = make_block(n=1024 if rows is None else 300, seed=4)
+    config = small_pointnet2(num_cubes=10)
+    full = nbm.compute_neighbourhoods(xyz, config, rows)
+    lean = nbm.compute_neighbourhoods(xyz, config, rows, cubes=False)
+    assert full.cube_idx.shape[1] == 1000 and lean.cube_idx.shape == (1, 0, 32)
+    for a, b in zip(full.tensors(), lean.tensors()):
+        if a is not full.cube_idx:
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert nbm.compute_batch([xyz, xyz], config, cubes=False).cube_idx.shape == (2, 0, 32)
+
+
 def test_row_multiplicity_counts_the_cyclic_copies():
     assert nbm.row_multiplicity(3, 8).tolist() == [3, 3, 2]
     assert nbm.row_multiplicity(5, 5).tolist() == [1] * 5

@@ -146,6 +146,18 @@ def test_batch_equals_single_blocks():
         torch.testing.assert_close(one.cube_score[0], both.cube_score[b], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["pointnet2-project", "pointnet2-centroid", "pointnet2-flatten", "pointnet-project"])
+def test_without_a_cube_table_the_score_head_is_skipped_and_nothing_else_changes(name):
+    config = CONFIGS[name]()
+    net, feats, nb = _setup(config, batch=2)
+    lean_nb = compute_batch([nb.xyz[b].numpy() for b in range(2)], config, cubes=False)
+    full, lean = infer(net, feats, nb), infer(net, feats, lean_nb)
+    assert full.cube_score is not None and lean.cube_score is None
+    for key in ("proj", "flat", "sem_prob"):
+        if getattr(full, key) is not None:
+            torch.testing.assert_close(getattr(lean, key), getattr(full, key), rtol=0, atol=0)
+
+
 def test_every_parameter_gets_a_gradient():
     config = CONFIGS["pointnet2-project"]()
     net, feats, nb = _setup(config)

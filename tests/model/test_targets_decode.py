@@ -121,8 +121,8 @@ def test_oracle_targets_decode_to_ground_truth(paradigm, seed, candidates):
     xyz, _, instance, semantic = make_block(n=4096, num_instances=5, seed=seed)
     t = build_targets(xyz, instance, semantic, config, with_flatten=paradigm == "flatten")
     pred = _oracle(t, semantic, config.num_classes, paradigm)
-    if candidates == "votes":  # the cube score head is not read at all
-        pred.cube_score = torch.zeros_like(pred.cube_score)
+    if candidates == "votes":  # the cube scores are not read at all (inference leaves them out)
+        pred.cube_score = None
     found = decode_block(pred, DecodeSettings.from_config(config))
     assert len(found) == len(t.instance_ids)
     for k in t.instance_ids:
@@ -232,6 +232,15 @@ def test_weighted_rows_decode_like_the_rows_they_stand_for(nms):
         assert [(np.unique(i.points % n).tolist(), i.class_id, i.cube) for i in want] == \
             [(i.points.tolist(), i.class_id, i.cube) for i in got]
         np.testing.assert_allclose([i.score for i in got], [i.score for i in want], rtol=1e-5)
+
+
+def test_decoding_by_score_without_cube_scores_is_refused():
+    config = ModelConfig(num_cubes=8)
+    xyz, _, instance, semantic = make_block(n=512, num_instances=3, seed=0)
+    pred = _oracle(build_targets(xyz, instance, semantic, config), semantic, config.num_classes)
+    pred.cube_score = None
+    with pytest.raises(ValueError, match="cube scores"):
+        decode_block(pred, DecodeSettings.from_config(config))
 
 
 def test_votes_come_only_from_points_that_light_a_cube_and_count_row_weights():

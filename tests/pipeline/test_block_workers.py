@@ -13,6 +13,7 @@ import pytest
 
 from icm3d_cli.pipeline.block_workers import BlockWorkers, auto_count, ordered_batches, usable_cores
 from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+from icm3d_cli.pipeline import windows
 from icm3d_cli.pipeline.windows import num_batches, process_batch, window_arrays
 from tests.pipeline.test_segment_models import box_room, model_folder  # noqa: F401 (fixture)
 
@@ -114,6 +115,42 @@ def test_ordered_batches_come_in_tiling_order_whoever_computes_them(shipped, pad
     answered = [s for s in fake.handed if s not in fake.fail]
     assert timings["helper_samples"] == sum(min(s + size, len(tiling)) - s for s in answered)
     assert fake.broken is None  # a batch failing in a helper does not retire the helpers
+
+
+@pytest.mark.parametrize("pad", [False, True])
+def test_decoding_by_votes_skips_the_cube_search_and_changes_no_window(shipped, pad, monkeypatch):
+    """The default model decodes by votes, which read no cube scores: a batch's neighbourhoods
+    leave the cube kNN out, and its windows are those of the full inputs. By score they keep it."""
+    from dataclasses import replace
+
+    from icm3d_cli.data.blocks import tile
+    from icm3d_cli.model.decode import DecodeSettings
+
+    asked: list[bool] = []
+    full_inputs = windows.network_inputs
+
+    def spy(arrays, config, cubes=True):
+        asked.append(cubes)
+        return full_inputs(arrays, config, cubes)
+
+    monkeypatch.setattr(windows, "network_inputs", spy)
+    scan, _, _ = box_room(seed=7, room=(2.5, 2.0), encode=False)
+    tiling = tile(scan, shipped.blocks)
+    votes = DecodeSettings.from_config(shipped.config)
+    assert votes.candidates == "votes"
+    found = 0
+    for k in range(3):
+        arrays = window_arrays(tiling, k, 2, pad)
+        lean = process_batch(shipped, arrays, votes, {})
+        full = windows.predict_windows(shipped, full_inputs(arrays, shipped.config), votes, {})
+        for x, y in zip(lean, full, strict=True):
+            np.testing.assert_array_equal(x.semantic, y.semantic)
+            assert [(i.points.tolist(), i.class_id, i.score) for i in x.instances] == \
+                   [(i.points.tolist(), i.class_id, i.score) for i in y.instances]
+            found += len(x.instances)
+    assert asked == [False] * 3 and found > 0
+    process_batch(shipped, window_arrays(tiling, 0, 2, pad), replace(votes, candidates="score"), {})
+    assert asked[-1] is True
 
 
 @pytest.mark.parametrize("start", ["spawn", "fork"])

@@ -211,8 +211,8 @@ def matrix_nms(iou: np.ndarray, scores: np.ndarray, keep_threshold: float) -> tu
 def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | None = None,
                  weights: np.ndarray | None = None) -> list[BlockInstance]:
     """Instances of one block from its :class:`Predictions` without batch axis
-    (``proj (N, 3, Ns)`` or ``flat (N, Ns^3)``, ``cube_score (Ns^3,)``, ``sem_prob (N, C)``),
-    best first. ``num_cubes`` defaults to what the prediction shapes imply; ``weights (N,)``
+    (``proj (N, 3, Ns)`` or ``flat (N, Ns^3)``, ``cube_score (Ns^3,)`` -- ``None`` will do for
+    ``candidates = "votes"``, which does not read it -- and ``sem_prob (N, C)``), best first. ``num_cubes`` defaults to what the prediction shapes imply; ``weights (N,)``
     integer row counts (module docstring; not used by the embed baseline)."""
     with torch.inference_mode():
         return _decode(pred, settings, num_cubes, None if weights is None else np.asarray(weights))
@@ -241,13 +241,15 @@ def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
     if pred.embed is not None:
         return decode_embed(pred, settings)
     if num_cubes is None:
-        num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.cube_score.shape[0] ** (1 / 3))
+        num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.flat.shape[-1] ** (1 / 3))
     w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
-    if settings.candidates == "votes":
+    if settings.candidates == "votes":  # cube scores unused (they may be absent: cubes=False inputs)
         cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates, settings.mask_threshold, w,
                               settings.vote_radius)
-        score = torch.ones_like(pred.cube_score, dtype=torch.float32)
+        score = torch.ones(num_cubes ** 3, dtype=torch.float32)
     else:
+        if pred.cube_score is None:
+            raise ValueError("candidates='score' needs cube scores; the predictions carry none")
         score = pred.cube_score.float()
         cubes = candidate_cubes(score, settings.score_threshold, settings.max_candidates)
     if cubes.numel() == 0:

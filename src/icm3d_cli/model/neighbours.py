@@ -16,7 +16,10 @@ Conventions (N = points of the block, B = blocks in a batch, all indices are *pe
 - ``three_nn``: the 3 nearest coarse points of every dense point and inverse-distance weights
   ``1/(d + 1e-8)`` normalised to sum to 1 (fewer than 3 coarse points: extra slots get weight 0).
 - ``cube_knn``: the ``k`` nearest block points of every cube centre (flat cube order); the embed
-  baseline has no cube score head and gets an empty ``(0, k)`` table.
+  baseline has no cube score head and gets an empty ``(0, k)`` table, and so does
+  ``compute_neighbourhoods(..., cubes=False)``: inference whose decoder never reads the cube
+  scores (``candidates = "votes"``) skips the search, the costliest of a block's, and the score
+  head with it.
 
 Padded blocks (``compute_neighbourhoods(..., rows=N)``): a sparse window of ``n < N`` points is
 padded to ``N`` rows by repeating its points cyclically (row ``j`` = point ``j % n``; see
@@ -279,8 +282,12 @@ def cube_neighbours(xyz: np.ndarray, config: ModelConfig, tree: KDTree | None = 
     return idx, grid_min, cube_size
 
 
-def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | None = None) -> Neighbourhoods:
+def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | None = None,
+                           cubes: bool = True) -> Neighbourhoods:
     """Every index tensor the network of ``config`` needs for one block ``xyz (N, 3)`` (batch of 1).
+
+    ``cubes=False``: no cube-centre kNN (an empty ``(0, Kc)`` table; the network then skips its
+    cube score head), for a decoder that does not read cube scores.
 
     ``rows > N``: ``xyz`` are the distinct points of a block padded to ``rows`` rows; the result
     (on ``N`` rows) is the padded block's, exactly (module docstring). A set-abstraction level
@@ -312,7 +319,7 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | Non
             interp_weight.append(w3)
             level_xyz.append(centres)
             prev, prev_tree, prev_copies = centres, centre_tree, centre_copies
-    if config.paradigm == "embed":  # no cube score head: no cube neighbours (an empty (0, Kc) table)
+    if config.paradigm == "embed" or not cubes:  # no cube scores wanted: an empty (0, Kc) table
         grid_min, cube_size = cube_grid(xyz, config.num_cubes)
         cube_idx = np.zeros((0, config.cube_neighbours), np.int64)
     else:
@@ -333,6 +340,6 @@ def compute_neighbourhoods(xyz: np.ndarray, config: ModelConfig, rows: int | Non
     )
 
 
-def compute_batch(blocks: list[np.ndarray], config: ModelConfig) -> Neighbourhoods:
+def compute_batch(blocks: list[np.ndarray], config: ModelConfig, cubes: bool = True) -> Neighbourhoods:
     """:func:`compute_neighbourhoods` of several blocks of equal size, stacked."""
-    return stack_neighbourhoods([compute_neighbourhoods(b, config) for b in blocks])
+    return stack_neighbourhoods([compute_neighbourhoods(b, config, cubes=cubes) for b in blocks])

@@ -25,7 +25,8 @@ class NetworkOutputs:
     """Logits of a batch of ``B`` blocks of ``N`` points.
 
     - ``sem_logits (B, N, num_classes)``.
-    - ``score_logits (B, Ns^3)``: cube scores, flat cube order (``None`` for the embed baseline).
+    - ``score_logits (B, Ns^3)``: cube scores, flat cube order (``None`` for the embed baseline,
+      and where the neighbourhoods hold no cube table: ``compute_neighbourhoods(cubes=False)``).
     - ``proj_logits (B, N, 3, Ns)`` (project paradigm, else ``None``): axis ``0/1/2`` = x/y/z.
     - ``flat_logits (B, N, Ns^3)`` (flatten paradigm, else ``None``): column ``a*Ns^2 + b*Ns + c``.
     - ``embed (B, N, embed_dim)`` (embed baseline, else ``None``): per-point embeddings.
@@ -85,8 +86,9 @@ class ICM3DNetwork(nn.Module):
     def forward(self, features: torch.Tensor, nb: Neighbourhoods) -> NetworkOutputs:
         feats = self.backbone(features, nb)
         category, extras = run_category_head(self.category, feats, nb)
+        scored = self.score is not None and nb.cube_idx.shape[1] > 0
         return outputs_of(self.paradigm, category, self.semantic(feats),
-                          None if self.score is None else self.score(feats, nb.cube_idx), **extras)
+                          self.score(feats, nb.cube_idx) if scored else None, **extras)
 
 
 def outputs_of(paradigm: str, category: torch.Tensor, sem_logits: torch.Tensor,

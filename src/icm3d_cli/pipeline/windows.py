@@ -3,7 +3,8 @@
 Split in three steps so that another process can do the costly two (:mod:`.block_workers`):
 
 1. :func:`window_arrays` (cheap): the batch's block-local coordinates and features.
-2. :func:`network_inputs`: neighbourhoods (FPS, ball queries, 3-NN, cube kNN) of those arrays.
+2. :func:`network_inputs`: neighbourhoods (FPS, ball queries, 3-NN, cube kNN) of those arrays
+   (the cube kNN only when the decoder reads cube scores: not for ``candidates = "votes"``).
 3. :func:`predict_windows`: the network and the decoder -> a :class:`WindowResult` per sample.
 
 Padded or distinct rows: with ``pad``, a batch is ``batch_size`` samples (the last one shorter)
@@ -83,17 +84,18 @@ def window_arrays(tiling: Tiling, k: int, batch_size: int, pad: bool) -> WindowA
     return WindowArrays(start, stop, xyz, features, rows if distinct < rows else None)
 
 
-def network_inputs(arrays: WindowArrays, config: ModelConfig) -> InputBatch:
-    """The neighbourhoods of a batch (the costly part of its inputs)."""
+def network_inputs(arrays: WindowArrays, config: ModelConfig, cubes: bool = True) -> InputBatch:
+    """The neighbourhoods of a batch (the costly part of its inputs); ``cubes=False`` leaves out
+    the cube-centre kNN (and so the cube score head) for a decoder that does not read cube scores."""
     import torch
 
     from icm3d_cli.model.neighbours import compute_batch, compute_neighbourhoods, row_multiplicity
 
     features = torch.from_numpy(arrays.features)
     if arrays.rows is None:
-        return InputBatch(arrays.start, arrays.stop, features, compute_batch(list(arrays.xyz), config))
+        return InputBatch(arrays.start, arrays.stop, features, compute_batch(list(arrays.xyz), config, cubes))
     xyz = arrays.xyz[0]
-    nb = compute_neighbourhoods(xyz, config, arrays.rows)
+    nb = compute_neighbourhoods(xyz, config, arrays.rows, cubes)
     return InputBatch(arrays.start, arrays.stop, features, nb, row_multiplicity(len(xyz), arrays.rows))
 
 
@@ -122,8 +124,9 @@ def predict_windows(model: Model, batch: InputBatch, settings: DecodeSettings,
 
 def process_batch(model: Model, arrays: WindowArrays, settings: DecodeSettings,
               timings: dict[str, float]) -> list[WindowResult]:
-    """All three steps of one batch (what a block worker does), timed into ``timings``."""
+    """All three steps of one batch (what a block worker does), timed into ``timings``. Decoding
+    by votes reads no cube scores, so their neighbourhoods and head are not computed."""
     t0 = time.perf_counter()
-    batch = network_inputs(arrays, model.config)
+    batch = network_inputs(arrays, model.config, cubes=settings.candidates == "score")
     timings["neighbourhoods"] = timings.get("neighbourhoods", 0.0) + time.perf_counter() - t0
     return predict_windows(model, batch, settings, timings)
