@@ -120,6 +120,29 @@ def test_centroid_losses_match_their_definition():
     assert float(terms["total"]) == pytest.approx(float(rest + 2.0 * l_offset + 0.5 * l_obj), rel=1e-6)
 
 
+def test_ignore_unlabelled_leaves_unlabelled_rows_out_of_objectness():
+    config = small_pointnet2(num_cubes=10)
+    xyz, _, instance, semantic = make_block(n=256, num_instances=3, seed=2)
+    semantic = semantic.copy()
+    semantic[np.flatnonzero(instance == 0)[::2]] = -1
+    t = build_targets(xyz, instance, semantic, config)
+    rng = np.random.default_rng(1)
+    logit = torch.from_numpy(rng.normal(0, 2, (1, 256, 1)).astype(np.float32))
+    offset = torch.from_numpy(rng.normal(0, 0.3, (1, 256, 3)).astype(np.float32))
+    out = NetworkOutputs(sem_logits=torch.zeros(1, 256, 5), score_logits=torch.zeros(1, 1000),
+                         proj_logits=torch.zeros(1, 256, 3, 10), offset=offset, objectness=logit)
+    keep = (semantic >= 0) | (instance > 0)
+    p = 1 / (1 + np.exp(-logit.numpy()[0, :, 0].astype(np.float64)))
+    y = (instance > 0).astype(np.float64)
+    bce = -(y * np.log(p) + (1 - y) * np.log(1 - p))
+    plain, ignored = centroid_losses(out, [t]), centroid_losses(out, [t], ignore_unlabelled=True)
+    assert float(ignored[1]) == pytest.approx(bce[keep].mean(), rel=1e-5)
+    assert float(plain[1]) == pytest.approx(bce.mean(), rel=1e-5)
+    assert float(ignored[0]) == float(plain[0])  # the offset term only ever reads instance rows
+    terms = compute_losses(out, [t], LossWeights(ignore_unlabelled=True))
+    assert float(terms["objectness"]) == pytest.approx(bce[keep].mean(), rel=1e-5)
+
+
 def test_offset_beta_makes_the_offset_term_a_huber_loss():
     """``offset_beta > 0``: per axis ``0.5 e^2 / beta`` under ``beta``, ``|e| - beta / 2`` above it,
     summed over axes and averaged over instance points, as written out by hand; so small errors

@@ -104,3 +104,41 @@ def test_block_without_instances_and_all_ignored_semantics():
     assert float(terms["category"].detach()) == 0.0 and float(terms["semantic"].detach()) == 0.0
     assert float(terms["score"]) > 0
     terms["total"].backward()
+
+
+@pytest.mark.parametrize("paradigm", ["project", "flatten"])
+def test_ignore_unlabelled_leaves_unlabelled_rows_out_of_the_instance_terms(paradigm):
+    """With ``ignore_unlabelled``, Dice and the project BCE are those of the block without its
+    unlabelled background rows (semantic -1, no instance), whose logits then get no gradient;
+    labelled background (walls) and instance rows still count. Off, every row counts."""
+    config = ModelConfig(num_cubes=6, paradigm=paradigm, num_classes=5, class_names=tuple("abcde"))
+    x, _, inst, sem = make_block(n=300, seed=6)
+    sem = sem.copy()
+    rng = np.random.default_rng(0)
+    background = np.flatnonzero(inst == 0)
+    sem[rng.choice(background, len(background) // 2, replace=False)] = -1
+    sem[np.flatnonzero(inst > 0)[:5]] = -1  # an instance row without a class still counts
+    t = build_targets(x, inst, sem, config, with_flatten=paradigm == "flatten")
+    keep = torch.from_numpy(np.flatnonzero((sem >= 0) | (inst > 0)))
+    assert 0 < len(keep) < 300
+    out = _outputs(300, 6, 5, 1, paradigm, seed=2)
+    logits = out.proj_logits if paradigm == "project" else out.flat_logits
+    logits.requires_grad_(True)
+    weights = LossWeights(ignore_unlabelled=True, category_bce=0.5)
+    terms = compute_losses(out, [t], weights)
+    ref = logits.detach()[0][keep]
+    if paradigm == "project":
+        want = sum(_dice_loop(torch.sigmoid(ref[:, ax, cols]), t.proj[keep][:, ax, cols])
+                   for ax in range(3) for cols in [[a for a in range(6) if t.axis_positive[ax, a]]])
+        p, g = torch.sigmoid(ref).double(), t.proj[keep].double()
+        bce = float(-(g * torch.log(p) + (1 - g) * torch.log(1 - p)).mean())
+        assert float(terms["category_bce"].detach()) == pytest.approx(bce, rel=1e-5)
+    else:
+        cols = torch.nonzero(t.flat.sum(0) > 0).squeeze(1)
+        want = _dice_loop(torch.sigmoid(ref[:, cols]), t.flat[keep][:, cols])
+    assert float(terms["category"].detach()) == pytest.approx(want, rel=1e-4)
+    (terms["category"] + terms.get("category_bce", 0.0)).backward()
+    dropped = np.setdiff1d(np.arange(300), keep.numpy())
+    assert float(logits.grad[0][dropped].abs().max()) == 0.0 and float(logits.grad[0][keep].abs().max()) > 0
+    plain = compute_losses(out, [t], LossWeights())
+    assert float(plain["category"].detach()) != pytest.approx(float(terms["category"].detach()), rel=1e-4)

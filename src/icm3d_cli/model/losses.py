@@ -29,6 +29,11 @@
   error, towards the mean (which helped a little on its own and not beside the other terms).
   Dice trains the drawn maps only where a box edge lies near a positive column; the offset loss
   gives every instance point a dense target from the first step.
+- ``ignore_unlabelled`` (default false: every row counts, unlabelled ones as background): rows
+  with no class (semantic -1) and no instance are left out of Dice's sums, the project BCE and
+  the objectness mean, as the semantic term leaves them out. Real scans leave a fifth of their
+  points unlabelled, mostly objects of classes outside the list; counted as background they
+  teach the instance heads that object-like points are not objects.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
   ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
   ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
@@ -62,6 +67,9 @@ class LossWeights:
     offset: float = 1.0
     objectness: float = 1.0
     offset_beta: float = 0.0  # metres; 0: plain L1, else smooth L1 (Huber) with this transition
+    # leave unlabelled rows (semantic -1, no instance) out of the instance terms (Dice, the
+    # project BCE, objectness) as the semantic term does, instead of counting them as background
+    ignore_unlabelled: bool = False
     # embed baseline: margins of the discriminative loss (ASIS: 0.5 and 1.5) and its regulariser
     delta_v: float = 0.5
     delta_d: float = 1.5
@@ -103,21 +111,32 @@ def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor, delta_v: fl
     return var + dist + reg * torch.linalg.vector_norm(mu, dim=1).mean()
 
 
+def counted_rows(target: BlockTargets, weights: LossWeights) -> torch.Tensor | None:
+    """Rows the instance terms count: every row (``None``), or with ``weights.ignore_unlabelled``
+    the indices of the rows that are labelled or in an instance."""
+    if not weights.ignore_unlabelled:
+        return None
+    return torch.nonzero((target.semantic >= 0) | (target.instance > 0)).squeeze(1)
+
+
 def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets,
                         weights: LossWeights = LossWeights()) -> torch.Tensor:
     if outputs.embed is not None:
         return discriminative_loss(outputs.embed[b], target.instance, weights.delta_v, weights.delta_d, weights.embed_reg)
+    rows = counted_rows(target, weights)
+    pick = (lambda t: t) if rows is None else (lambda t: t.index_select(0, rows))  # noqa: E731
     if outputs.proj_logits is not None:
-        prob = torch.sigmoid(outputs.proj_logits[b].float())  # (N, 3, Ns)
+        prob = torch.sigmoid(pick(outputs.proj_logits[b].float()))  # (N, 3, Ns)
+        proj_target = pick(target.proj)
         total = prob.sum() * 0.0
         for ax in range(3):
             cols = torch.nonzero(target.axis_positive[ax]).squeeze(1)
-            total = total + dice_loss(prob[:, ax, cols], target.proj[:, ax, cols])
+            total = total + dice_loss(prob[:, ax, cols], proj_target[:, ax, cols])
         return total
     if outputs.flat_logits is None:
         raise ValueError("outputs carry neither project nor flatten logits")
-    prob = torch.sigmoid(outputs.flat_logits[b].float().index_select(1, target.flat_cols))
-    return dice_loss(prob, target.flat_col_targets)
+    prob = torch.sigmoid(pick(outputs.flat_logits[b].float().index_select(1, target.flat_cols)))
+    return dice_loss(prob, pick(target.flat_col_targets))
 
 
 def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
@@ -149,18 +168,29 @@ def compute_losses(outputs: NetworkOutputs, targets: list[BlockTargets], weights
     terms = {"score": score, "category": category, "semantic": semantic}
     if weights.category_bce > 0 and outputs.proj_logits is not None:
         terms["category_bce"] = torch.stack([
-            F.binary_cross_entropy_with_logits(outputs.proj_logits[b].float(), t.proj) for b, t in enumerate(targets)
+            _bce_rows(outputs.proj_logits[b].float(), t.proj, counted_rows(t, weights)) for b, t in enumerate(targets)
         ]).mean()
         total = total + weights.category_bce * terms["category_bce"]
     if outputs.offset is not None:
-        terms["offset"], terms["objectness"] = centroid_losses(outputs, targets, weights.offset_beta)
+        terms["offset"], terms["objectness"] = centroid_losses(outputs, targets, weights.offset_beta,
+                                                               weights.ignore_unlabelled)
         total = total + weights.offset * terms["offset"] + weights.objectness * terms["objectness"]
     return {**terms, "total": total}
 
 
+def _bce_rows(logits: torch.Tensor, target: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
+    """Mean BCE from logits over ``rows`` (all rows when ``None``; 0 when there are none)."""
+    if rows is not None:
+        if rows.numel() == 0:
+            return logits.sum() * 0.0
+        logits, target = logits.index_select(0, rows), target.index_select(0, rows)
+    return F.binary_cross_entropy_with_logits(logits, target)
+
+
 def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets],
-                    offset_beta: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(L_offset, L_obj)`` of the centroid head (module docstring); ``offset_beta`` 0 is L1."""
+                    offset_beta: float = 0.0, ignore_unlabelled: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L_offset, L_obj)`` of the centroid head (module docstring); ``offset_beta`` 0 is L1;
+    ``ignore_unlabelled``: the objectness mean leaves unlabelled rows out."""
     offset = outputs.offset.float()
     in_instance = torch.stack([t.instance > 0 for t in targets])  # (B, N)
     true_offset = torch.stack([t.offset for t in targets])
@@ -170,5 +200,9 @@ def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets],
         error = (offset - true_offset).abs().sum(-1)
     count = in_instance.sum()
     l_offset = (error * in_instance).sum() / count.clamp(min=1)
-    l_obj = F.binary_cross_entropy_with_logits(outputs.objectness.float().squeeze(-1), in_instance.float())
-    return l_offset, l_obj
+    obj_logits = outputs.objectness.float().squeeze(-1)
+    if not ignore_unlabelled:
+        return l_offset, F.binary_cross_entropy_with_logits(obj_logits, in_instance.float())
+    counted = torch.stack([(t.semantic >= 0) | (t.instance > 0) for t in targets]).reshape(-1)
+    rows = torch.nonzero(counted).squeeze(1)
+    return l_offset, _bce_rows(obj_logits.reshape(-1), in_instance.float().reshape(-1), rows)
