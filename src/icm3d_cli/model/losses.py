@@ -31,9 +31,9 @@
   gives every instance point a dense target from the first step.
 - ``ignore_unlabelled`` (default false: every row counts, unlabelled ones as background): rows
   with no class (semantic -1) and no instance are left out of Dice's sums, the project BCE and
-  the objectness mean, as the semantic term leaves them out. Real scans leave a fifth of their
-  points unlabelled, mostly objects of classes outside the list; counted as background they
-  teach the instance heads that object-like points are not objects.
+  the objectness mean, as the semantic term leaves them out. Counted as background, points that
+  nobody annotated (8 % of the ScanNet scans here, many of them on objects) teach the instance
+  heads that what they look like is no object.
 - The embed baseline (not ICM-3D) puts the discriminative loss of De Brabandere et al. (2017), as
   ASIS uses it (the seed paper's Eq. (1)-(2)), in the ``category`` slot and has no score term:
   ``L_var = mean_k mean_{i in k} [||mu_k - e_i|| - delta_v]_+^2``,
