@@ -212,8 +212,9 @@ def decode_block(pred: Predictions, settings: DecodeSettings, num_cubes: int | N
                  weights: np.ndarray | None = None) -> list[BlockInstance]:
     """Instances of one block from its :class:`Predictions` without batch axis
     (``proj (N, 3, Ns)`` or ``flat (N, Ns^3)``, ``cube_score (Ns^3,)`` -- ``None`` will do for
-    ``candidates = "votes"``, which does not read it -- and ``sem_prob (N, C)``), best first. ``num_cubes`` defaults to what the prediction shapes imply; ``weights (N,)``
-    integer row counts (module docstring; not used by the embed baseline)."""
+    ``candidates = "votes"``, which does not read it -- and ``sem_prob (N, C)``), best first.
+    ``num_cubes`` defaults to what the prediction shapes imply; ``weights (N,)`` integer row
+    counts (module docstring; not used by the embed baseline)."""
     with torch.inference_mode():
         return _decode(pred, settings, num_cubes, None if weights is None else np.asarray(weights))
 

@@ -111,12 +111,17 @@ def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor, delta_v: fl
     return var + dist + reg * torch.linalg.vector_norm(mu, dim=1).mean()
 
 
+def annotated(target: BlockTargets) -> torch.Tensor:
+    """``(N,)`` bool: rows with a class or an instance (what ``ignore_unlabelled`` keeps)."""
+    return (target.semantic >= 0) | (target.instance > 0)
+
+
 def counted_rows(target: BlockTargets, weights: LossWeights) -> torch.Tensor | None:
     """Rows the instance terms count: every row (``None``), or with ``weights.ignore_unlabelled``
-    the indices of the rows that are labelled or in an instance."""
+    the indices of the annotated rows."""
     if not weights.ignore_unlabelled:
         return None
-    return torch.nonzero((target.semantic >= 0) | (target.instance > 0)).squeeze(1)
+    return torch.nonzero(annotated(target)).squeeze(1)
 
 
 def category_loss_block(outputs: NetworkOutputs, b: int, target: BlockTargets,
@@ -203,6 +208,5 @@ def centroid_losses(outputs: NetworkOutputs, targets: list[BlockTargets],
     obj_logits = outputs.objectness.float().squeeze(-1)
     if not ignore_unlabelled:
         return l_offset, F.binary_cross_entropy_with_logits(obj_logits, in_instance.float())
-    counted = torch.stack([(t.semantic >= 0) | (t.instance > 0) for t in targets]).reshape(-1)
-    rows = torch.nonzero(counted).squeeze(1)
+    rows = torch.nonzero(torch.stack([annotated(t) for t in targets]).reshape(-1)).squeeze(1)
     return l_offset, _bce_rows(obj_logits.reshape(-1), in_instance.float().reshape(-1), rows)
