@@ -34,6 +34,9 @@ class OptimConfig:
     batch_size: int = 4
     steps: int = 1000
     grad_clip: float = 10.0
+    # BatchNorm layers normalise with their running statistics in training too and never update
+    # them (their scale and shift still learn): for fine-tuning on a few scans of another domain
+    freeze_batchnorm: bool = False
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "lr_decay_steps"):

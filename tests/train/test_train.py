@@ -191,3 +191,20 @@ def test_every_ready_config_is_valid(path):
     config = resolve_config(path, [])
     assert config.blocks.num_features == len(config.blocks.feature_names)
     assert config.optim.steps > 0
+
+
+def test_frozen_batchnorm_keeps_its_statistics_while_the_rest_learns(tmp_path):
+    """``optim.freeze_batchnorm``: a fine-tune leaves every BatchNorm running statistic of its
+    start as it was (and counts no batches), while the weights move; without it they move too."""
+    start, frozen, plain = tmp_path / "start", tmp_path / "frozen", tmp_path / "plain"
+    train(tiny("validation.every=0", "optim.steps=2"), start, log=lambda _: None)
+    init = f"run.init_from={start / 'checkpoints' / 'last'}"
+    train(tiny("validation.every=0", "optim.steps=3", init, "optim.freeze_batchnorm=true"), frozen, log=lambda _: None)
+    train(tiny("validation.every=0", "optim.steps=3", init), plain, log=lambda _: None)
+    a, f, p = weights(start), weights(frozen), weights(plain)
+    stats = [k for k in a if k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    learnt = [k for k in a if k not in stats]
+    assert stats and learnt
+    assert all(torch.equal(a[k], f[k]) for k in stats)
+    assert not all(torch.equal(a[k], p[k]) for k in stats)
+    assert not all(torch.equal(a[k], f[k]) for k in learnt)

@@ -87,6 +87,14 @@ def _datasets(config: TrainConfig):
     return train, val
 
 
+def freeze_batchnorm_statistics(network: torch.nn.Module) -> None:
+    """Put every BatchNorm layer of a network in training mode back in eval mode: it normalises
+    with its running statistics and leaves them as they are (``optim.freeze_batchnorm``)."""
+    for module in network.modules():
+        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):  # noqa: SLF001 - the BatchNorm base
+            module.eval()
+
+
 def _value_at(metrics: dict[str, Any], dotted: str) -> float | None:
     node: Any = metrics
     for part in dotted.split("."):
@@ -235,6 +243,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             for group in optimizer.param_groups:
                 group["lr"] = lr
             train_net.train()
+            if o.freeze_batchnorm:
+                freeze_batchnorm_statistics(train_net)
             outputs = train_net(features.to(dev), nb.to(dev) if dev.type != "cpu" else nb)
             losses = compute_losses(outputs, targets if dev.type == "cpu" else [_targets_to(t, dev) for t in targets], config.loss)
             optimizer.zero_grad(set_to_none=True)
