@@ -8,8 +8,8 @@ Reads the preprocessed layout (``<scene>_sem_label.npy``, NYU40 ids, 0 = unannot
 share of all points that are unlabelled for the ScanNet-20 classes (``data.scannet`` gives them
 semantic -1), then each NYU40 class among them by its share of all points. A synthetic room
 from ``icm3d synth`` labels every object unless its ``clutter`` setting adds unnamed ones;
-``--data SPEC`` prints, for any dataset spec, the share of points with semantic -1 and of
-instances made only of such points.
+``--data SPEC`` prints, for any dataset spec, the share of points with semantic -1 (and of those
+in no instance either: annotated with nothing) and of instances made only of such points.
 """
 
 from __future__ import annotations
@@ -40,17 +40,19 @@ def main() -> None:
 
 
 def unlabelled_share(spec: str) -> None:
-    points = unl_points = instances = unl_instances = 0
+    points = unl_points = bare_points = instances = unl_instances = 0
     for ref in open_dataset(spec).scenes:
         scan = ref.load()
         unl = scan.semantic < 0
         points += scan.num_points
         unl_points += int(unl.sum())
+        bare_points += int((unl & (scan.instance == 0)).sum())
         ids = np.unique(scan.instance[scan.instance > 0])
         labelled = np.unique(scan.instance[(scan.instance > 0) & ~unl])
         instances += len(ids)
         unl_instances += len(np.setdiff1d(ids, labelled))
-    print(f"{spec}: semantic -1 on {unl_points / points:.3f} of the points; "
+    print(f"{spec}: semantic -1 on {unl_points / points:.3f} of the points, {bare_points / points:.3f} of all points in no "
+          f"instance either (what loss.ignore_unlabelled leaves out of the instance losses); "
           f"{unl_instances} of {instances} instances ({unl_instances / max(instances, 1):.2f}) have no labelled point")
 
 
