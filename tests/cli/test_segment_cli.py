@@ -199,6 +199,14 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
     assert quiet.exit_code == 0 and "--scale" not in quiet.stderr
 
 
+def test_a_score_threshold_for_a_model_that_decodes_by_votes_is_flagged(tmp_path, model):
+    src = scan_file(tmp_path / "v.ply")
+    votes = run("segment", src, "-m", TRAINED, "--score-threshold", "0.5", "-o", tmp_path / "votes")
+    assert votes.exit_code == 0 and "--score-threshold has no effect" in votes.stderr
+    scored = run("segment", src, "-m", model, "--score-threshold", "0.5", "-o", tmp_path / "scored")
+    assert scored.exit_code == 0 and "no effect" not in scored.stderr
+
+
 @pytest.mark.slow
 def test_workers_give_the_same_outputs_as_one_process(tmp_path, model):
     for i in range(3):

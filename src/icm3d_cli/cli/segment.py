@@ -70,7 +70,7 @@ def segment(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo files whose outputs exist.")] = False,
     block_size: Annotated[float | None, typer.Option("--block-size", help="Block edge in metres (default: the model's, usually 1.0).")] = None,
     stride: Annotated[float | None, typer.Option("--stride", help="Block stride in metres (default: the model's, usually 0.5).")] = None,
-    score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3).")] = None,
+    score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3; no effect for a model that decodes by votes, as the default does).")] = None,
     nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's, usually 0.3).")] = None,
     min_points: Annotated[int | None, typer.Option("--min-points", help="Drop block instances of fewer network points (voxels) (default: the model's).")] = None,
     scan_min_points: Annotated[int | None, typer.Option("--scan-min-points", help="Drop merged instances of fewer network points (voxels); 0: --min-points (default: the model's, 100 for indoor-synthetic).")] = None,
@@ -133,6 +133,8 @@ def _run(inputs, jobs, folder, options, batch, block_workers, device, precision)
     count = helpers.auto_count(todo, batch.workers, device) if block_workers is None else block_workers
     configure_torch(default=INFERENCE_THREADS)
     loaded = api.load_model(folder, device, precision)
+    if options.score_threshold is not None and loaded.config.candidates == "votes":
+        warn("--score-threshold has no effect: this model takes its candidates from votes, not cube scores")
     one_at_a_time = batch.workers == 1 or len(todo) < 2
     workers = helpers.start_for_command(loaded, count if todo and one_at_a_time else 0,
                                         settings.threads or INFERENCE_THREADS)
