@@ -55,7 +55,11 @@ class DataConfig:
     """``train``/``val``: dataset specs (see ``data.datasets``). Without ``val``, rooms of
     ``train`` are held out: ``val_rooms`` by name or prefix, else ``val_fraction`` of them.
     ``synthetic_seed``/``val_synthetic_seed`` pick the generated scans of synthetic specs.
-    ``stuff_as_instances``: keep wall/floor/ceiling as instance targets (default: semantic only)."""
+    ``stuff_as_instances``: keep wall/floor/ceiling as instance targets (default: semantic only).
+    ``mix``: a second dataset spec whose scans give ``mix_share`` of the training blocks, their
+    classes moved onto ``train``'s (``data.classes.class_mapping``; e.g. synthetic rooms beside a
+    few real scans); its synthetic scans come from ``synthetic_seed`` too. Validation and the
+    model's class list are ``train``'s alone."""
 
     train: str = "synthetic:indoor:64"
     val: str = ""
@@ -65,6 +69,12 @@ class DataConfig:
     val_synthetic_seed: int = 1
     stuff_as_instances: bool = False
     cache_scans: int = 64
+    mix: str = ""
+    mix_share: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.mix_share < 1.0:
+            raise ValueError(f"data.mix_share: the share of blocks from data.mix, in (0, 1); got {self.mix_share}")
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import pytest
 
 from icm3d_cli.data.classes import (
     INDOOR_CLASSES, INDOOR_TO_S3DIS, INDOOR_TO_SCANNET20, S3DIS_CLASSES, SCANNET20_CLASSES,
-    SCANNET20_NYU40_IDS, SCANNET_INSTANCE_CLASSES, nyu40_to_scannet20, remap_classes,
+    SCANNET20_NYU40_IDS, SCANNET_INSTANCE_CLASSES, TABLETOP_CLASSES, class_mapping, nyu40_to_scannet20, remap_classes,
 )
 from icm3d_cli.scan import Scan
 
@@ -38,3 +38,11 @@ def test_remap_classes():
     np.testing.assert_array_equal(to_s3dis.semantic, [idx("wall"), idx("table"), idx("clutter"), idx("ceiling"), -1])
     np.testing.assert_array_equal(to_s3dis.instance, scan.instance)
     assert to_s3dis.class_names == list(S3DIS_CLASSES)
+
+
+def test_class_mapping_uses_the_tables_for_synthetic_rooms_and_names_otherwise():
+    assert class_mapping(INDOOR_CLASSES, SCANNET20_CLASSES) == dict(INDOOR_TO_SCANNET20)
+    assert class_mapping(INDOOR_CLASSES, S3DIS_CLASSES) == dict(INDOOR_TO_S3DIS)
+    onto_indoor = class_mapping(TABLETOP_CLASSES, INDOOR_CLASSES)
+    assert onto_indoor == {"floor": "floor", "table": "table", "box": "box", "cylinder": None, "bowl": None, "bottle": None}
+    assert class_mapping(SCANNET20_CLASSES, SCANNET20_CLASSES) == {c: c for c in SCANNET20_CLASSES}

@@ -65,6 +65,20 @@ def test_resume_ends_where_an_uninterrupted_run_would(tmp_path):
     assert [r["step"] for r in lines(parts, "train")] == [r["step"] for r in lines(whole, "train")]
 
 
+def test_a_run_with_a_mix_in_records_it_and_keeps_the_training_classes(tmp_path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(run), "--mix", "synthetic:tabletop:1",
+                                 "--set", "data.mix_share=0.5", "--set", "validation.every=0", "--steps", "2"])
+    assert result.exit_code == 0, result.stderr
+    assert "mixing in synthetic:tabletop:1: 1 scans, 50% of the blocks; its classes cylinder, bowl, bottle" in result.stderr
+    meta = json.loads((run / "checkpoints" / "last" / "config.json").read_text())
+    assert meta["metadata"]["training"]["mix"] == {"data": "synthetic:tabletop:1", "share": 0.5}
+    assert meta["config"]["class_names"] == open_model(run / "checkpoints" / "last").class_names
+    assert "chair" in meta["config"]["class_names"] and "bowl" not in meta["config"]["class_names"]
+    bad = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "bad"), "--mix", "forest:x"])
+    assert bad.exit_code == 2 and "forest" in bad.stderr and not (tmp_path / "bad").exists()
+
+
 def test_existing_run_needs_resume(tmp_path):
     run = tmp_path / "run"
     train(tiny("validation.every=0", "optim.steps=1"), run, log=lambda _: None)
@@ -78,6 +92,7 @@ def test_existing_run_needs_resume(tmp_path):
     ("optim.steps=ten", "optim.steps: expected an integer"),
     ("blocks.stride=3.0", "stride"),
     ("model.backbone=resnet", "backbone"),
+    ("data.mix_share=1.5", "data.mix_share"),
 ])
 def test_config_errors_name_the_key(tmp_path, setting, message):
     result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--set", setting])

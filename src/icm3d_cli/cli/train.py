@@ -16,6 +16,7 @@ def train(
     data: Annotated[str | None, typer.Option("--data", help="Training data: synthetic:indoor[:N[:furniture_per_m2=F,matched_colours=P,partial_height=P,clutter=C,num_points=K]], synthetic:tabletop[:N], scannet:PATH, s3dis:PATH, folder:PATH (overrides data.train).")] = None,
     out: Annotated[Path, typer.Option("-o", "--out", help="Run folder: config.toml, metrics.jsonl, curves.png, checkpoints/{last,best}.")] = Path("runs/train"),
     val: Annotated[str | None, typer.Option("--val", help="Validation data spec (default: rooms held out of --data).")] = None,
+    mix: Annotated[str | None, typer.Option("--mix", help="A second training data spec mixed in (data.mix; data.mix_share of the blocks, default half), its classes moved onto those of --data.")] = None,
     config: Annotated[Path | None, typer.Option("-c", "--config", help="TOML config (see configs/); --set and the options here override it.")] = None,
     overrides: Annotated[list[str] | None, typer.Option("--set", help="Override any config key: --set optim.lr=3e-4 (repeatable).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from checkpoints/last.")] = False,
@@ -46,6 +47,8 @@ def train(
             sets.append(f"data.train={json.dumps(data)}")  # a TOML basic string (quotes, backslashes)
         if val:
             sets.append(f"data.val={json.dumps(val)}")
+        if mix:
+            sets.append(f"data.mix={json.dumps(mix)}")
         if steps is not None and epochs is not None:
             raise UsageError("give --steps or --epochs, not both")
         if steps is not None:

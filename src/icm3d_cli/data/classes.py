@@ -94,6 +94,20 @@ TABLETOP_CLASSES: tuple[str, ...] = ("floor", "table", "box", "cylinder", "bowl"
 TABLETOP_STUFF: frozenset[str] = frozenset({"floor", "table"})
 
 
+def class_mapping(source: Sequence[str], target: Sequence[str]) -> dict[str, str | None]:
+    """Which class of ``target`` each class of ``source`` becomes (None: ignored, semantic -1).
+
+    The synthetic indoor classes go onto ScanNet-20 and S3DIS-13 by the tables above; any other
+    pair by name, a class that ``target`` lacks being ignored.
+    """
+    known = {(INDOOR_CLASSES, SCANNET20_CLASSES): INDOOR_TO_SCANNET20, (INDOOR_CLASSES, S3DIS_CLASSES): INDOOR_TO_S3DIS}
+    table = known.get((tuple(source), tuple(target)))
+    if table is not None:
+        return dict(table)
+    names = set(target)
+    return {name: (name if name in names else None) for name in source}
+
+
 def nyu40_to_scannet20() -> np.ndarray:
     """Lookup table ``(41,) int32``: NYU40 id (0 = unannotated) -> index in SCANNET20_CLASSES or -1."""
     table = np.full(41, -1, dtype=np.int32)

@@ -84,7 +84,17 @@ def _datasets(config: TrainConfig):
         val = None
     if len(train) == 0:
         raise UsageError(f"--data {d.train}: no training scans left after the validation split")
-    return train, val
+    mix = open_dataset(d.mix, seed=d.synthetic_seed) if d.mix else None
+    return train, val, mix
+
+
+def _mix_summary(mix, class_names: tuple[str, ...], share: float) -> str:
+    """One log line: what the mix-in adds and which of its classes training ignores."""
+    from icm3d_cli.data.classes import class_mapping
+
+    ignored = [c for c, dest in class_mapping(mix.class_names, class_names).items() if dest is None]
+    text = f"mixing in {mix.spec}: {len(mix)} scans, {share:.0%} of the blocks"
+    return text + (f"; its classes {', '.join(ignored)} are no class here (-1)" if ignored else "")
 
 
 def freeze_batchnorm_statistics(network: torch.nn.Module) -> None:
@@ -154,7 +164,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     dev = resolve_device(device)
     dist = _distributed(dev)
     run_dir = Path(run_dir)
-    train_ds, val_ds = _datasets(config)
+    train_ds, val_ds, mix_ds = _datasets(config)
     config = config.with_data_classes(train_ds.class_names)
     o = config.optim
     if o.batch_size % dist.world:
@@ -195,7 +205,9 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
 
     per_rank = o.batch_size // dist.world
     indices = [s * o.batch_size + j for s in range(state.step, o.steps) for j in range(o.batch_size) if j % dist.world == dist.rank]
-    dataset = BlockDataset(train_ds, config, o.steps * o.batch_size)
+    dataset = BlockDataset(train_ds, config, o.steps * o.batch_size, mix=mix_ds)
+    if mix_ds is not None:
+        log(_mix_summary(mix_ds, train_ds.class_names, config.data.mix_share))
     workers = max(config.run.workers, 0)
     loader = torch.utils.data.DataLoader(
         torch.utils.data.Subset(dataset, indices), batch_size=per_rank, shuffle=False, num_workers=workers,
@@ -209,6 +221,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
         log(f"validation: {len(val_scans)} scans of {val_ds.spec}")
     metadata = {"training": {"command": command, "data": config.data.train, "val": config.data.val or "(split of data)",
                              "config": config.to_dict()}}
+    if mix_ds is not None:
+        metadata["training"]["mix"] = {"data": config.data.mix, "share": config.data.mix_share}
 
     def checkpoint(folder: Path) -> None:
         meta = {"training": {**metadata["training"], "step": state.step, "seconds": round(state.seconds, 1),

@@ -3,6 +3,10 @@
 That makes training deterministic per seed whatever the number of DataLoader workers, lets a
 resumed run draw exactly the blocks the uninterrupted run would have, and lets DDP ranks split a
 global batch without coordination. Scans are read lazily and cached per worker process.
+
+With a mix-in dataset (``data.mix``) sample ``i`` first draws which dataset it comes from
+(``data.mix_share`` of the blocks from the mix-in), then the scan; a mix-in scan's classes are
+moved onto the training dataset's list, so one model learns from both.
 """
 
 from __future__ import annotations
@@ -31,6 +35,18 @@ def training_scan(scan: Scan, stuff: frozenset[str], stuff_as_instances: bool) -
     return stuff_to_background(scan, stuff)
 
 
+def mixed_in_scan(scan: Scan, stuff: frozenset[str], stuff_as_instances: bool, class_names: tuple[str, ...]) -> Scan:
+    """A mix-in dataset's scan as training sees it: its own stuff made background first (as
+    :func:`training_scan`), then its classes moved onto ``class_names`` (a class the list lacks
+    becomes -1 and keeps its instance, as ScanNet's other-class objects do)."""
+    from icm3d_cli.data.classes import class_mapping, remap_classes
+
+    scan = training_scan(scan, stuff, stuff_as_instances)
+    if scan.class_names is None or scan.semantic is None:
+        return scan
+    return remap_classes(scan, class_mapping(scan.class_names, class_names), class_names)
+
+
 @dataclass
 class TrainSample:
     features: torch.Tensor  # (N, C) float32
@@ -40,31 +56,47 @@ class TrainSample:
 
 class BlockDataset(torch.utils.data.Dataset):
     """``dataset[i]``: training sample ``i`` (random scan, random augmented block, targets and
-    neighbourhoods), reproducible from ``(seed, i)``."""
+    neighbourhoods), reproducible from ``(seed, i)``. ``mix``: the mix-in dataset, if any."""
 
-    def __init__(self, data: Dataset, config: TrainConfig, length: int) -> None:
+    def __init__(self, data: Dataset, config: TrainConfig, length: int, mix: Dataset | None = None) -> None:
         if len(data) == 0:
             raise ValueError("the training dataset has no scans")
-        self.data, self.config, self.length = data, config, length
-        self._samplers: OrderedDict[int, BlockSampler] = OrderedDict()
+        if mix is not None and len(mix) == 0:
+            raise ValueError("the mix-in dataset has no scans")
+        self.data, self.config, self.length, self.mix = data, config, length, mix
+        self._samplers: OrderedDict[tuple[bool, int], BlockSampler] = OrderedDict()
 
     def __len__(self) -> int:
         return self.length
 
-    def _sampler(self, k: int) -> BlockSampler:
-        if k in self._samplers:
-            self._samplers.move_to_end(k)
-            return self._samplers[k]
-        scan = training_scan(self.data.scenes[k].load(), self.data.stuff, self.config.data.stuff_as_instances)
+    def _sampler(self, mixed: bool, k: int) -> BlockSampler:
+        key = (mixed, k)
+        if key in self._samplers:
+            self._samplers.move_to_end(key)
+            return self._samplers[key]
+        keep_stuff = self.config.data.stuff_as_instances
+        if mixed:
+            assert self.mix is not None
+            scan = mixed_in_scan(self.mix.scenes[k].load(), self.mix.stuff, keep_stuff, self.data.class_names)
+        else:
+            scan = training_scan(self.data.scenes[k].load(), self.data.stuff, keep_stuff)
         sampler = BlockSampler(scan, self.config.blocks, self.config.augment)
-        self._samplers[k] = sampler
+        self._samplers[key] = sampler
         while len(self._samplers) > max(self.config.data.cache_scans, 1):
             self._samplers.popitem(last=False)
         return sampler
 
+    def source_of(self, rng: np.random.Generator) -> tuple[bool, int]:
+        """(from the mix-in?, scan index) of the sample whose generator is ``rng``; without a
+        mix-in it draws only the scan, so runs without one draw the blocks they always did."""
+        mixed = self.mix is not None and bool(rng.random() < self.config.data.mix_share)
+        source = self.mix if mixed else self.data
+        assert source is not None
+        return mixed, int(rng.integers(len(source)))
+
     def __getitem__(self, i: int) -> TrainSample:
         rng = np.random.default_rng([self.config.run.seed, int(i)])
-        block = self._sampler(int(rng.integers(len(self.data))))
+        block = self._sampler(*self.source_of(rng))
         block = block.sample(rng)
         model = self.config.model
         semantic = block.semantic if block.semantic is not None else np.full(len(block.xyz), -1, np.int32)
