@@ -19,7 +19,7 @@ from pathlib import Path
 from icm3d_cli.model.checkpoint import load_model, read_model_config, save_model
 
 DECODING_KEYS = {"score_threshold", "mask_threshold", "min_points", "scan_min_points", "nms_iou", "nms", "max_candidates", "candidates",
-                 "vote_radius", "centroid_box_margin"}
+                 "vote_radius", "centroid_box_margin", "centroid_objectness_shift"}
 
 
 def main() -> None:

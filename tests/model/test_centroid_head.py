@@ -32,11 +32,11 @@ def _naive_maps(centre: np.ndarray, half: np.ndarray, objectness: np.ndarray, ns
     return out
 
 
-def _maps_by_hand(raw: torch.Tensor, nb, num_cubes: int = 10, margin: float = 0.0) -> torch.Tensor:
+def _maps_by_hand(raw: torch.Tensor, nb, num_cubes: int = 10, margin: float = 0.0, shift: float = 0.0) -> torch.Tensor:
     """The head's map logits from its raw outputs ``raw (B, N, 7)`` (offset, half-width, objectness)."""
     centre = (nb.xyz + raw[..., :3] - nb.grid_min[:, None]) / nb.cube_size[:, None]
     half = F.softplus(raw[..., 3:6]) + 0.5 + margin
-    return centre_map_logits(centre, half, raw[..., 6:7], num_cubes)
+    return centre_map_logits(centre, half, raw[..., 6:7] + shift, num_cubes)
 
 
 def test_centre_maps_match_naive_loop():
@@ -265,3 +265,28 @@ def test_detached_offsets_learn_from_the_offset_loss_alone():
     assert float(grads["coupled"].abs().sum()) > 0
     assert float(grads["detached"].abs().sum()) == 0.0
     torch.testing.assert_close(grads["coupled offset loss"], grads["detached offset loss"])
+
+
+def test_objectness_shift_moves_the_gate_at_inference_only():
+    config = small_pointnet2(num_cubes=10, project_head="centroid")
+    xyz, *_ = make_block(n=512, seed=2)
+    nb = compute_neighbourhoods(xyz, config)
+    torch.manual_seed(0)
+    plain = CentroidProjectHead(64, (32,), 10)
+    strict = CentroidProjectHead(64, (32,), 10, objectness_shift=-1.5)
+    strict.load_state_dict(plain.state_dict())
+    feats = torch.randn(1, len(xyz), 64)
+    with torch.no_grad():
+        plain.train(), strict.train()
+        torch.testing.assert_close(plain(feats, nb)[0], strict(feats, nb)[0])  # training: no shift
+        plain.eval(), strict.eval()
+        (a, _, obj_a), (b, _, obj_b) = plain(feats, nb), strict(feats, nb)
+        raw = run(plain.layers, feats)
+    torch.testing.assert_close(b, _maps_by_hand(raw, nb, shift=-1.5))
+    torch.testing.assert_close(obj_a, obj_b)  # the objectness the losses read stays raw
+    lit_a, lit_b = torch.sigmoid(a) > 0.5, torch.sigmoid(b) > 0.5
+    assert bool((lit_a | ~lit_b).all()) and int(lit_b.sum()) < int(lit_a.sum())  # stricter, never wider
+    with pytest.raises(ConfigError, match="centroid_objectness_shift"):
+        ModelConfig(centroid_objectness_shift=float("nan"))
+    net = build_network(config.replace(centroid_objectness_shift=-1.5))
+    assert net.category.objectness_shift == -1.5

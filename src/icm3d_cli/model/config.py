@@ -12,6 +12,8 @@ This module imports no torch.
 
 from __future__ import annotations
 
+import math
+
 import dataclasses
 import types
 import typing
@@ -130,6 +132,10 @@ class ModelConfig:
     # that an instance's points whose predicted centres scatter around it still fall in one
     # cube's mask; a decoding setting (tools/ship_model.py --set), like mask_threshold
     centroid_box_margin: float = 0.0
+    # centroid head only: added to every point's objectness logit at inference (not in training);
+    # below 0 a point must be surer it belongs to an object to light any column (keeps more of the
+    # walls and clutter a model lets through out of the masks); a decoding setting like the margin
+    centroid_objectness_shift: float = 0.0
     # centroid head, training only: the maps are drawn from the offsets without passing their
     # gradient back, so the offsets learn from the offset loss alone (the Dice loss's gradient on
     # them, through the boxes' edges, is several times the offset loss's and points its own way;
@@ -196,6 +202,8 @@ class ModelConfig:
             raise ConfigError(f"project_head: {self.project_head!r} needs paradigm = \"project\", got {self.paradigm!r}")
         if not self.centroid_box_margin >= 0:
             raise ConfigError(f"centroid_box_margin: must be >= 0, got {self.centroid_box_margin}")
+        if not math.isfinite(self.centroid_objectness_shift):
+            raise ConfigError(f"centroid_objectness_shift: must be a finite number, got {self.centroid_objectness_shift}")
         if self.norm not in NORMS:
             raise ConfigError(f"norm: must be one of {', '.join(NORMS)}, got {self.norm!r}")
         for name in ("num_cubes", "in_channels", "num_classes", "points_per_block", "cube_neighbours",

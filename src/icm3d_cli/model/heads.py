@@ -71,15 +71,19 @@ class CentroidProjectHead(nn.Module):
     ``offset`` is in the block's coordinates (metres): ``nb.xyz + offset`` is the predicted centre
     of the point's instance, put on the block's cube grid (``nb.grid_min``, ``nb.cube_size``); the
     maps are computed in float32 whatever the precision of the layers. In eval mode every
-    half-width is widened by ``box_margin`` cubes (``ModelConfig.centroid_box_margin``); with
+    half-width is widened by ``box_margin`` cubes (``ModelConfig.centroid_box_margin``) and every
+    objectness logit of the maps moved by ``objectness_shift`` (``centroid_objectness_shift``; the
+    returned objectness stays raw); with
     ``detach_offset`` (``ModelConfig.centroid_detach_offset``) training passes no gradient from the
     maps to the offsets."""
 
     def __init__(self, in_channels: int, widths: tuple[int, ...], num_cubes: int, norm: str = "batch",
-                 box_margin: float = 0.0, detach_offset: bool = False, point_xyz: bool = False) -> None:
+                 box_margin: float = 0.0, detach_offset: bool = False, point_xyz: bool = False,
+                 objectness_shift: float = 0.0) -> None:
         super().__init__()
         self.num_cubes = num_cubes
         self.box_margin = box_margin
+        self.objectness_shift = objectness_shift
         self.detach_offset = detach_offset
         self.point_xyz = point_xyz
         self.layers = mlp(in_channels + (3 if point_xyz else 0), widths, norm=norm)
@@ -100,7 +104,8 @@ class CentroidProjectHead(nn.Module):
         half = F.softplus(out[..., 3:6]) + (MIN_HALF_WIDTH if self.training else MIN_HALF_WIDTH + self.box_margin)
         moved = offset.detach() if self.detach_offset and self.training else offset
         centre = (nb.xyz.float() + moved - nb.grid_min.float()[:, None, :]) / nb.cube_size.float()[:, None, :]
-        return centre_map_logits(centre, half, objectness, self.num_cubes), offset, objectness
+        gate = objectness if self.training or not self.objectness_shift else objectness + self.objectness_shift
+        return centre_map_logits(centre, half, gate, self.num_cubes), offset, objectness
 
 
 class FlattenHead(nn.Module):
@@ -202,7 +207,8 @@ def build_category_head(config: ModelConfig) -> nn.Module:
         return EmbedHead(config.feature_channels, config.embed_widths, config.embed_dim, config.norm)
     if config.paradigm == "project" and config.project_head == "centroid":
         return CentroidProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm,
-                                   config.centroid_box_margin, config.centroid_detach_offset, config.centroid_point_xyz)
+                                   config.centroid_box_margin, config.centroid_detach_offset, config.centroid_point_xyz,
+                                   config.centroid_objectness_shift)
     if config.paradigm == "project":
         return ProjectHead(config.feature_channels, config.project_widths, config.num_cubes, config.norm)
     return FlattenHead(config.feature_channels, config.flatten_widths, config.num_cubes, config.norm)
