@@ -37,6 +37,9 @@ class OptimConfig:
     # BatchNorm layers normalise with their running statistics in training too and never update
     # them (their scale and shift still learn): for fine-tuning on a few scans of another domain
     freeze_batchnorm: bool = False
+    # parameter name prefixes (e.g. ["semantic."]) that train; every other layer is frozen,
+    # weights and BatchNorm statistics (empty: everything trains)
+    train_only: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "lr_decay_steps"):

@@ -223,3 +223,19 @@ def test_frozen_batchnorm_keeps_its_statistics_while_the_rest_learns(tmp_path):
     assert all(torch.equal(a[k], f[k]) for k in stats)
     assert not all(torch.equal(a[k], p[k]) for k in stats)
     assert not all(torch.equal(a[k], f[k]) for k in learnt)
+
+
+def test_train_only_moves_the_named_layers_and_nothing_else(tmp_path):
+    """``optim.train_only``: a fine-tune of the semantic head alone changes its weights (and its
+    BatchNorm statistics) and leaves every other tensor of its start exactly as it was."""
+    start, head = tmp_path / "start", tmp_path / "head"
+    train(tiny("validation.every=0", "optim.steps=2"), start, log=lambda _: None)
+    init = f"run.init_from={start / 'checkpoints' / 'last'}"
+    train(tiny("validation.every=0", "optim.steps=3", init, 'optim.train_only=["semantic."]'), head, log=lambda _: None)
+    a, b = weights(start), weights(head)
+    moved = {k for k in a if not torch.equal(a[k], b[k])}
+    assert moved and all(k.startswith("semantic.") for k in moved)
+    assert {k for k in moved if k.endswith("running_mean")}  # its own statistics still update
+    bad = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "bad"), "--set", 'optim.train_only=["semantc."]'])
+    assert bad.exit_code == 2 and "semantc." in bad.stderr and "semantic." in bad.stderr
+    assert not (tmp_path / "bad").exists()

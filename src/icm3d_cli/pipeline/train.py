@@ -105,6 +105,26 @@ def freeze_batchnorm_statistics(network: torch.nn.Module) -> None:
             module.eval()
 
 
+def frozen_modules(network: torch.nn.Module, train_only: tuple[str, ...]) -> list[torch.nn.Module]:
+    """``optim.train_only``: every parameter whose name starts with none of the prefixes stops
+    taking gradients; returns the modules wholly outside the prefixes, which training keeps in
+    eval mode so that their BatchNorm statistics stay as they are too. Refuses prefixes that
+    name no parameter (a typo would otherwise freeze the whole network)."""
+    names = [name for name, _ in network.named_parameters()]
+    unknown = [p for p in train_only if not any(n.startswith(p) for n in names)]
+    if unknown:
+        heads = sorted({n.split(".")[0] + "." for n in names})
+        raise UsageError(f"optim.train_only: {', '.join(unknown)} names no parameter (the network's parts: {', '.join(heads)})")
+    for name, parameter in network.named_parameters():
+        parameter.requires_grad_(name.startswith(train_only))
+    frozen = []
+    for name, module in network.named_modules():
+        inside = any((name + ".").startswith(p) or p.startswith(name + ".") for p in train_only) if name else True
+        if not inside and not any(True for _ in module.children()):
+            frozen.append(module)
+    return frozen
+
+
 def _value_at(metrics: dict[str, Any], dotted: str) -> float | None:
     node: Any = metrics
     for part in dotted.split("."):
@@ -187,6 +207,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
 
         log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh,
                             config.model.feature_names).describe(config.run.init_from))
+    keep_frozen = frozen_modules(network, o.train_only) if o.train_only else []
     if dist.main:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
@@ -259,6 +280,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             train_net.train()
             if o.freeze_batchnorm:
                 freeze_batchnorm_statistics(train_net)
+            for module in keep_frozen:
+                module.eval()
             outputs = train_net(features.to(dev), nb.to(dev) if dev.type != "cpu" else nb)
             losses = compute_losses(outputs, targets if dev.type == "cpu" else [_targets_to(t, dev) for t in targets], config.loss)
             optimizer.zero_grad(set_to_none=True)
