@@ -324,3 +324,37 @@ def test_vote_radius_must_not_be_negative():
 
     with pytest.raises(ConfigError, match="vote_radius"):
         ModelConfig(vote_radius=-1)
+
+
+@pytest.mark.parametrize("paradigm", ["project", "flatten"])
+def test_points_called_stuff_join_no_mask(paradigm):
+    """``stuff_classes``: the points whose predicted class is stuff leave every mask, so an
+    instance that swept up wall points keeps its own points and its own class."""
+    config = ModelConfig(paradigm=paradigm, candidates="votes", min_points=5)
+    xyz, _, instance, semantic = make_block(n=2048, num_instances=4, seed=3)
+    t = build_targets(xyz, instance, semantic, config, with_flatten=paradigm == "flatten")
+    pred = _oracle(t, semantic, config.num_classes, paradigm)
+    pred.cube_score = None
+    wall = config.class_names.index("wall")
+    objects = [int(j) for j in t.instance_ids if semantic[instance == j][0] != wall]
+    assert len(objects) >= 2
+    k = objects[0]
+    members = np.flatnonzero(instance == k)
+    called_wall = members[: int(0.6 * len(members))]  # most of the object looks like wall
+    sem_prob = pred.sem_prob.clone()
+    sem_prob[torch.from_numpy(called_wall)] = torch.nn.functional.one_hot(torch.tensor(wall), config.num_classes).float()
+    pred.sem_prob = sem_prob
+    plain = decode_block(pred, DecodeSettings.from_config(config))
+    swept = max(plain, key=lambda inst: _iou(inst.points, members))
+    assert _iou(swept.points, members) >= 0.99 and swept.class_id == wall  # outvoted into a "wall"
+    strict = decode_block(pred, DecodeSettings.from_config(config.replace(stuff_classes=("wall",))))
+    rest = np.setdiff1d(members, called_wall)
+    own = max(strict, key=lambda inst: _iou(inst.points, rest))
+    assert _iou(own.points, rest) >= 0.99 and own.class_id == semantic[rest[0]]
+    assert not any(np.isin(inst.points, called_wall).any() for inst in strict)
+    for j in objects[1:]:  # the other objects decode as before
+
+        gt = np.flatnonzero(instance == j)
+        assert max(_iou(inst.points, gt) for inst in strict) >= 0.99
+    with pytest.raises(ValueError, match="stuff_classes: desk"):
+        DecodeSettings.from_config(config.replace(stuff_classes=("desk",)))

@@ -179,6 +179,10 @@ class ModelConfig:
     # over a box of (2r + 1)^3 cubes and only the cubes where they peak are candidates (meant as
     # one per cluster of predicted centres; it lowered run Q's block recall: docs/BENCHMARKS.md)
     vote_radius: int = 0
+    # classes whose points take no instance: a point the semantic head gives one of these classes
+    # is left out of every candidate's mask and vote (as training leaves stuff out of the instance
+    # targets); names from class_names, e.g. ["wall", "floor"]; empty = masks ignore semantics
+    stuff_classes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         self.validate()

@@ -21,6 +21,11 @@
    that hold it); instances left with fewer than ``min_points`` points are dropped.
 7. Class: the most frequent predicted class among the instance's points.
 
+With ``stuff_ids`` (``ModelConfig.stuff_classes``; not in the paper) the points whose most likely
+class is a stuff class (wall, floor) are taken out of every map first (:func:`without_stuff`), as
+training leaves them out of the instance targets: they vote for no cube and join no mask, so an
+object's mask is not outvoted into a "wall" instance by the wall points it swept up.
+
 ``weights (N,)`` (optional) counts each row as that many points: a padded block decoded on its
 distinct points with their row multiplicities (:func:`.neighbours.row_multiplicity`) gives the
 same instances as the padded rows would (counts, maskness, IoU and votes are sums over rows).
@@ -38,7 +43,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from .config import ModelConfig
+from .config import ConfigError, ModelConfig
 from .network import Predictions
 
 
@@ -54,11 +59,17 @@ class DecodeSettings:
     candidates: str = "score"
     vote_radius: int = 0
     bandwidth: float = 0.6
+    stuff_ids: tuple[int, ...] = ()  # class indices whose points take no instance (ModelConfig.stuff_classes)
 
     @classmethod
     def from_config(cls, config: ModelConfig, **overrides) -> DecodeSettings:
-        """The model's decoding defaults (every field ModelConfig shares by name), then ``overrides``."""
+        """The model's decoding defaults (every field ModelConfig shares by name, and its
+        ``stuff_classes`` as indices), then ``overrides``."""
         values = {f.name: getattr(config, f.name) for f in fields(cls) if hasattr(config, f.name)}
+        unknown = [c for c in config.stuff_classes if c not in config.class_names]
+        if unknown:
+            raise ConfigError(f"stuff_classes: {', '.join(unknown)} not among the model's classes")
+        values["stuff_ids"] = tuple(config.class_names.index(c) for c in config.stuff_classes)
         values.update(overrides)
         return cls(**values)
 
@@ -237,12 +248,26 @@ def decode_embed(pred: Predictions, settings: DecodeSettings) -> list[BlockInsta
     return out
 
 
+def without_stuff(pred: Predictions, stuff_ids: tuple[int, ...]) -> Predictions:
+    """One block's predictions with the category maps of the points whose most likely class is
+    one of ``stuff_ids`` set to 0: they light no cube, vote for none and fall in no mask."""
+    stuff = torch.isin(pred.sem_prob.argmax(dim=-1), torch.tensor(stuff_ids, dtype=torch.long))
+    if not bool(stuff.any()):
+        return pred
+    keep = (~stuff).to(torch.float32)
+    proj = None if pred.proj is None else pred.proj * keep.to(pred.proj.dtype)[:, None, None]
+    flat = None if pred.flat is None else pred.flat * keep.to(pred.flat.dtype)[:, None]
+    return Predictions(sem_prob=pred.sem_prob, cube_score=pred.cube_score, proj=proj, flat=flat, embed=pred.embed)
+
+
 def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,
             weights: np.ndarray | None) -> list[BlockInstance]:
     if pred.embed is not None:
         return decode_embed(pred, settings)
     if num_cubes is None:
         num_cubes = pred.proj.shape[-1] if pred.proj is not None else round(pred.flat.shape[-1] ** (1 / 3))
+    if settings.stuff_ids:
+        pred = without_stuff(pred, settings.stuff_ids)
     w = None if weights is None else torch.from_numpy(weights.astype(np.float32))
     if settings.candidates == "votes":  # cube scores unused (they may be absent: cubes=False inputs)
         cubes, _ = vote_cubes(pred, num_cubes, settings.min_points, settings.max_candidates, settings.mask_threshold, w,
