@@ -56,6 +56,8 @@ def main() -> None:
     parser.add_argument("--score-threshold", type=float, default=None, help="segment's --score-threshold (default: the model's)")
     parser.add_argument("--nms-iou", type=float, default=None, help="segment's --nms-iou (default: the model's)")
     parser.add_argument("--stride", type=float, default=None, help="segment's --stride (default: the model's)")
+    parser.add_argument("--merge-overlap", type=float, default=None,
+                        help="segment's block-merging adoption threshold (default: segment's)")
     parser.add_argument("--pad-blocks", action=argparse.BooleanOptionalAction, default=None,
                         help="run every sample at the model's full points per block (default: segment's)")
     parser.add_argument("--drop-colour", action="store_true",
@@ -69,6 +71,7 @@ def main() -> None:
                             progress=lambda k, n, name: print(f"[{k}/{n}] {name}", flush=True),
                             options=SegmentOptions(voxel_size=args.voxel_size, score_threshold=args.score_threshold,
                                                    nms_iou=args.nms_iou, stride=args.stride,
+                                                   **({} if args.merge_overlap is None else {"merge_overlap": args.merge_overlap}),
                                                    **({} if args.pad_blocks is None else {"pad_blocks": args.pad_blocks})),
                             drop_colour=args.drop_colour)
     result["data"]["map"] = args.map

@@ -22,7 +22,11 @@ Segments every scan as ``segment`` does and prints:
   itself calls stuff taken out (what a decoder could do without ground truth); and two geometric
   clean-ups without ground truth: the large planes the classical baseline removes (RANSAC,
   :func:`~icm3d_cli.baselines.classical.remove_planes`) taken out, and every instance split into
-  its connected parts (DBSCAN, 6 cm; parts under 30 points dropped).
+  its connected parts (DBSCAN, 6 cm; parts under 30 points dropped);
+- how many predicted instances the metrics drop because their points' most frequent class is a
+  stuff class (wall, floor: not instances in the benchmark), and the scores with those instances
+  kept (their points' stuff classes read as an object class): what the model's semantics, not
+  its masks, cost it.
 
 A large gain from the oracle rows says that the instances swallow walls and floors (or clutter)
 rather than split objects wrongly. ``--rgb-gain`` multiplies the scans' colours first (real scans
@@ -51,7 +55,7 @@ from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan  # noqa: E40
 
 MODEL_STUFF = ("wall", "floor", "ceiling")
 VARIANTS = ("as predicted", "GT stuff out (oracle)", "GT stuff + unlabelled out (oracle)", "predicted stuff out",
-            "large planes out (RANSAC)", "split into connected parts")
+            "large planes out (RANSAC)", "split into connected parts", "stuff-voted instances kept")
 SPLIT_EPS, SPLIT_MIN_POINTS = 0.06, 30
 
 
@@ -90,6 +94,21 @@ def match_figures(gt_instance: np.ndarray, gt_object: np.ndarray, instance: np.n
     return figures, np.array([own, other])
 
 
+def keep_stuff_voted(instance: np.ndarray, semantic: np.ndarray, stuff_ids: list[int], object_id: int) -> tuple[np.ndarray, int, int]:
+    """``(semantic, instances voted stuff, their points)``: the semantic labels with the stuff
+    (and -1) labels of instance points read as ``object_id``, so that no instance counts as
+    stuff, and how many instances (and points) had a stuff class as their most frequent one."""
+    out, voted, points = semantic.copy(), 0, 0
+    for k in np.unique(instance[instance > 0]):
+        rows = instance == k
+        labels = semantic[rows]
+        ids, counts = np.unique(labels, return_counts=True)
+        if ids[counts.argmax()] in stuff_ids:
+            voted, points = voted + 1, points + int(rows.sum())
+        out[rows & (np.isin(semantic, stuff_ids) | (semantic < 0))] = object_id
+    return out, voted, points
+
+
 def brightness_spreads(rgb: np.ndarray, instance: np.ndarray, min_points: int = 200) -> list[float]:
     """Per instance (id > 0) of at least ``min_points`` points: the standard deviation of its points'
     brightness (r, g, b averaged) over its mean."""
@@ -123,6 +142,8 @@ def main() -> None:
     colours: dict[str, list[np.ndarray]] = {target[i]: [] for i in stuff_ids}
     spreads: dict[str, list[float]] = {target[i]: [] for i in stuff_ids}
     in_instance, of_stuff, of_unlabelled = 0, 0, 0
+    instances, stuff_voted, stuff_voted_points = 0, 0, 0
+    object_id = next(i for i, c in enumerate(target) if c not in data.stuff)
     objects_in_instances = np.zeros(2, np.int64)
     matches: list = []
     rooms = [r.strip() for r in args.rooms.split(",") if r.strip()]
@@ -152,8 +173,13 @@ def main() -> None:
         drops = (gt_stuff, gt_stuff | (scan.semantic < 0), np.isin(seg.semantic, model_stuff),
                  remove_planes(xyz, ClassicalSettings()))
         preds = [seg.instance, *(np.where(drop, 0, seg.instance) for drop in drops), connected_parts(xyz, seg.instance)]
-        for name, pred in zip(VARIANTS, preds, strict=True):
-            variants[name].append(EvalScan(scan.instance, scan.semantic, pred, lut[seg.semantic], seg.score, name=ref.name))
+        semantic = lut[seg.semantic]
+        kept_semantic, voted, voted_points = keep_stuff_voted(seg.instance, semantic, stuff_ids, object_id)
+        instances += len(np.unique(seg.instance[seg.instance > 0]))
+        stuff_voted, stuff_voted_points = stuff_voted + voted, stuff_voted_points + voted_points
+        for name, pred in zip(VARIANTS[:-1], preds, strict=True):
+            variants[name].append(EvalScan(scan.instance, scan.semantic, pred, semantic, seg.score, name=ref.name))
+        variants[VARIANTS[-1]].append(EvalScan(scan.instance, scan.semantic, seg.instance, kept_semantic, seg.score, name=ref.name))
 
     print(f"\n# {args.model} on {args.data} {args.rooms} (colours x {args.rgb_gain}, merge overlap {args.merge_overlap})")
     for c, parts in called.items():
@@ -174,6 +200,9 @@ def main() -> None:
         ratio, coverage, purity = np.median(np.array(matches), axis=0)
         print(f"{len(matches)} instances mostly of one object, against it (median): size ratio {ratio:.2f}, "
               f"coverage {coverage:.2f}, purity {purity:.2f}")
+    if instances:
+        print(f"{instances} predicted instances, {stuff_voted} of them voted {' / '.join(target[i] for i in stuff_ids)} "
+              f"({stuff_voted_points / max(in_instance, 1):.2f} of the instance points): not instances to the metrics")
     exclude = [c for c in target if c in data.stuff]
     for name, scans in variants.items():
         r = evaluate(scans, target, exclude)["class_agnostic"]
