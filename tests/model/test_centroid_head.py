@@ -189,15 +189,21 @@ def test_every_centroid_head_parameter_gets_a_gradient():
     assert {"offset", "objectness"} <= set(terms)
 
 
-def test_box_margin_widens_the_boxes_at_inference_only():
+def _plain_and_variant(seed: int, **setting):
+    """A block's neighbourhoods, a fresh head, the same head with an inference ``setting``, and
+    random features."""
     config = small_pointnet2(num_cubes=10, project_head="centroid")
-    xyz, *_ = make_block(n=512, seed=1)
+    xyz, *_ = make_block(n=512, seed=seed)
     nb = compute_neighbourhoods(xyz, config)
     torch.manual_seed(0)
     plain = CentroidProjectHead(64, (32,), 10)
-    wide = CentroidProjectHead(64, (32,), 10, box_margin=2.0)
-    wide.load_state_dict(plain.state_dict())
-    feats = torch.randn(1, len(xyz), 64)
+    variant = CentroidProjectHead(64, (32,), 10, **setting)
+    variant.load_state_dict(plain.state_dict())
+    return config, nb, plain, variant, torch.randn(1, len(xyz), 64)
+
+
+def test_box_margin_widens_the_boxes_at_inference_only():
+    config, nb, plain, wide, feats = _plain_and_variant(1, box_margin=2.0)
     with torch.no_grad():
         plain.train(), wide.train()
         torch.testing.assert_close(plain(feats, nb)[0], wide(feats, nb)[0])  # training: the margin is off
@@ -268,14 +274,7 @@ def test_detached_offsets_learn_from_the_offset_loss_alone():
 
 
 def test_objectness_shift_moves_the_gate_at_inference_only():
-    config = small_pointnet2(num_cubes=10, project_head="centroid")
-    xyz, *_ = make_block(n=512, seed=2)
-    nb = compute_neighbourhoods(xyz, config)
-    torch.manual_seed(0)
-    plain = CentroidProjectHead(64, (32,), 10)
-    strict = CentroidProjectHead(64, (32,), 10, objectness_shift=-1.5)
-    strict.load_state_dict(plain.state_dict())
-    feats = torch.randn(1, len(xyz), 64)
+    config, nb, plain, strict, feats = _plain_and_variant(2, objectness_shift=-1.5)
     with torch.no_grad():
         plain.train(), strict.train()
         torch.testing.assert_close(plain(feats, nb)[0], strict(feats, nb)[0])  # training: no shift
