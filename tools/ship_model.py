@@ -17,7 +17,6 @@ import shutil
 from pathlib import Path
 
 from icm3d_cli.model.checkpoint import load_model, read_model_config, save_model
-from icm3d_cli.model.decode import DecodeSettings
 
 DECODING_KEYS = {"score_threshold", "mask_threshold", "min_points", "scan_min_points", "nms_iou", "nms", "max_candidates", "candidates",
                  "vote_radius", "centroid_box_margin", "centroid_objectness_shift", "stuff_classes"}
@@ -42,8 +41,11 @@ def main() -> None:
             changes[key] = json.loads(raw)
         except ValueError:
             changes[key] = raw  # a bare word: votes, greedy, ...
-    config = config.replace(**changes)
-    DecodeSettings.from_config(config)  # checks what needs the class names (stuff_classes)
+    try:
+        config = config.replace(**changes)
+        config.stuff_ids()  # stuff_classes must name classes of the model
+    except ValueError as exc:  # ConfigError
+        raise SystemExit(f"--set: {exc}") from None
     metadata = dict(doc.get("metadata", {}))
     if changes:
         metadata["shipped_with"] = changes

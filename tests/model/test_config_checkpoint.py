@@ -163,6 +163,8 @@ def test_bad_config_files_are_refused(saved):
     _refused(folder, "version")
     path.write_text(json.dumps({**doc, "config": {**doc["config"], "colour": 1}}))
     _refused(folder, "colour")
+    path.write_text(json.dumps({**doc, "config": {**doc["config"], "stuff_classes": ["lava"]}}))
+    _refused(folder, "stuff_classes: lava")
     path.unlink()
     _refused(folder, "missing config.json")
 

@@ -97,6 +97,7 @@ def read_model_config(folder: str | Path) -> tuple[ModelConfig, dict[str, Any]]:
         raise ModelError(f"model format version {version!r} is not supported (this icm3d reads {FORMAT_VERSION})", folder)
     try:
         config = ModelConfig.from_dict(doc.get("config"))
+        config.stuff_ids()
     except ConfigError as exc:
         raise ModelError(f"{CONFIG_FILE}: {exc}", folder) from None
     return config, doc

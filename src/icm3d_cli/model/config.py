@@ -187,6 +187,15 @@ class ModelConfig:
     def __post_init__(self) -> None:
         self.validate()
 
+    def stuff_ids(self) -> tuple[int, ...]:
+        """Indices of ``stuff_classes`` in ``class_names``; a name that is not a class is a
+        :class:`ConfigError` (checked here, not in ``validate``: a training config names its
+        classes only once the data is open)."""
+        unknown = [c for c in self.stuff_classes if c not in self.class_names]
+        if unknown:
+            raise ConfigError(f"stuff_classes: {', '.join(unknown)} not among the model's classes")
+        return tuple(self.class_names.index(c) for c in self.stuff_classes)
+
     def validate(self) -> None:
         if self.backbone not in BACKBONE_NAMES:
             raise ConfigError(f"backbone: unknown backbone {self.backbone!r} (known: {', '.join(BACKBONE_NAMES)})")

@@ -43,7 +43,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from .config import ConfigError, ModelConfig
+from .config import ModelConfig
 from .network import Predictions
 
 
@@ -66,10 +66,7 @@ class DecodeSettings:
         """The model's decoding defaults (every field ModelConfig shares by name, and its
         ``stuff_classes`` as indices), then ``overrides``."""
         values = {f.name: getattr(config, f.name) for f in fields(cls) if hasattr(config, f.name)}
-        unknown = [c for c in config.stuff_classes if c not in config.class_names]
-        if unknown:
-            raise ConfigError(f"stuff_classes: {', '.join(unknown)} not among the model's classes")
-        values["stuff_ids"] = tuple(config.class_names.index(c) for c in config.stuff_classes)
+        values["stuff_ids"] = config.stuff_ids()
         values.update(overrides)
         return cls(**values)
 
