@@ -38,7 +38,7 @@ points, since that paradigm has no score of its own; clusters are disjoint, so n
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
@@ -251,10 +251,9 @@ def without_stuff(pred: Predictions, stuff_ids: tuple[int, ...]) -> Predictions:
     stuff = torch.isin(pred.sem_prob.argmax(dim=-1), torch.tensor(stuff_ids, dtype=torch.long))
     if not bool(stuff.any()):
         return pred
-    keep = (~stuff).to(torch.float32)
-    proj = None if pred.proj is None else pred.proj * keep.to(pred.proj.dtype)[:, None, None]
-    flat = None if pred.flat is None else pred.flat * keep.to(pred.flat.dtype)[:, None]
-    return Predictions(sem_prob=pred.sem_prob, cube_score=pred.cube_score, proj=proj, flat=flat, embed=pred.embed)
+    keep = ~stuff
+    return replace(pred, proj=None if pred.proj is None else pred.proj * keep[:, None, None].to(pred.proj.dtype),
+                   flat=None if pred.flat is None else pred.flat * keep[:, None].to(pred.flat.dtype))
 
 
 def _decode(pred: Predictions, settings: DecodeSettings, num_cubes: int | None,

@@ -107,8 +107,8 @@ def freeze_batchnorm_statistics(network: torch.nn.Module) -> None:
 
 def frozen_modules(network: torch.nn.Module, train_only: tuple[str, ...]) -> list[torch.nn.Module]:
     """``optim.train_only``: every parameter whose name starts with none of the prefixes stops
-    taking gradients; returns the modules wholly outside the prefixes, which training keeps in
-    eval mode so that their BatchNorm statistics stay as they are too. Refuses prefixes that
+    taking gradients; returns the layers left with no trainable parameter, which training keeps
+    in eval mode so that their BatchNorm statistics stay as they are too. Refuses prefixes that
     name no parameter (a typo would otherwise freeze the whole network)."""
     names = [name for name, _ in network.named_parameters()]
     unknown = [p for p in train_only if not any(n.startswith(p) for n in names)]
@@ -117,12 +117,8 @@ def frozen_modules(network: torch.nn.Module, train_only: tuple[str, ...]) -> lis
         raise UsageError(f"optim.train_only: {', '.join(unknown)} names no parameter (the network's parts: {', '.join(heads)})")
     for name, parameter in network.named_parameters():
         parameter.requires_grad_(name.startswith(train_only))
-    frozen = []
-    for name, module in network.named_modules():
-        inside = any((name + ".").startswith(p) or p.startswith(name + ".") for p in train_only) if name else True
-        if not inside and not any(True for _ in module.children()):
-            frozen.append(module)
-    return frozen
+    own = [(m, list(m.parameters(recurse=False))) for m in network.modules()]
+    return [m for m, params in own if params and not any(p.requires_grad for p in params)]
 
 
 def _value_at(metrics: dict[str, Any], dotted: str) -> float | None:
