@@ -177,10 +177,11 @@ def test_a_model_with_features_icm3d_cannot_make_is_refused(tmp_path):
         block_config_for(config)
 
 
-def test_a_model_trained_with_grid_features_gets_them_back():
+@pytest.mark.parametrize("option", ["use_grid_xyz", "use_normals"])
+def test_a_model_trained_with_extra_features_gets_them_back(option):
     from icm3d_cli.data.blocks import BlockConfig
     from icm3d_cli.pipeline.models import block_config_for
 
-    names = BlockConfig(use_grid_xyz=True).feature_names
+    names = BlockConfig(**{option: True}).feature_names
     blocks = block_config_for(small_config(in_channels=len(names), feature_names=names))
-    assert blocks.use_grid_xyz and blocks.feature_names == names
+    assert getattr(blocks, option) and blocks.feature_names == names

@@ -79,6 +79,28 @@ def test_a_run_with_a_mix_in_records_it_and_keeps_the_training_classes(tmp_path)
     assert bad.exit_code == 2 and "forest" in bad.stderr and not (tmp_path / "bad").exists()
 
 
+def test_a_model_trained_with_normals_segments_a_scan(tmp_path):
+    """``blocks.use_normals``: training reads them, the model folder records them, and segment
+    estimates them for a scan it has never seen (the inference path of the feature)."""
+    from tests.cli.test_segment_cli import scan_file
+
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "-o", str(run), "--set", "blocks.use_normals=true",
+                                 "--set", "validation.every=0", "--steps", "2"])
+    assert result.exit_code == 0, result.stderr
+    model = open_model(run / "checkpoints" / "last")
+    assert model.config.feature_names[-3:] == ("nx", "ny", "nz") and model.blocks.use_normals
+    src = scan_file(tmp_path / "room.ply", nan=True)
+    seg = runner.invoke(app, ["--threads", "1", "segment", str(src), "-m", str(run / "checkpoints" / "last")])
+    assert seg.exit_code == 0, seg.stderr
+    from icm3d_cli.io import read_scan
+
+    labelled = read_scan(tmp_path / "room.icm3d.ply")
+    finite = read_scan(src).finite_mask()
+    assert (labelled.semantic[finite] >= 0).all() and (labelled.semantic[~finite] == -1).all()  # 2 steps find no objects
+    assert (tmp_path / "room.icm3d.json").is_file()
+
+
 def test_existing_run_needs_resume(tmp_path):
     run = tmp_path / "run"
     train(tiny("validation.every=0", "optim.steps=1"), run, log=lambda _: None)

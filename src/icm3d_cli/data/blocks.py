@@ -10,7 +10,9 @@ Layouts (N = ``BlockConfig.num_points``, C = ``BlockConfig.num_features``):
 - ``xyz (N, 3) float32``: block-local coordinates, point minus ``centre``.
 - ``features (N, C) float32``, in this order: block-local x, y, z (the same as ``xyz``); r, g, b
   / 255 if ``use_rgb`` (0.5 where the scan has no colours); scan-local x, y, z divided by the
-  scan's extent (max - min per axis, at least 0.1 m) if ``use_normalized_xyz``; the position
+  scan's extent (max - min per axis, at least 0.1 m) if ``use_normalized_xyz``; the point's
+  surface normal nx, ny, nz (:mod:`.normals`: estimated, oriented up or into the room, rotated
+  and flipped with the block by augmentation) if ``use_normals``; the position
   within the block's own bounding box (min to max of its xyz per axis, mapped to [-1, 1]) if
   ``use_grid_xyz``: the frame the cube grid of ICM-3D divides (model.grid), so a point's cube
   along each axis is a simple function of it, whatever the block's extent or rotation.
@@ -29,11 +31,12 @@ Layouts (N = ``BlockConfig.num_points``, C = ``BlockConfig.num_features``):
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
 from icm3d_cli.data.fields import plane_wave_field
+from icm3d_cli.data.normals import estimate_normals, rotate_normals
 from icm3d_cli.scan import Scan
 
 MIN_EXTENT = 0.1
@@ -62,6 +65,7 @@ class BlockConfig:
     use_rgb: bool = True
     use_normalized_xyz: bool = True
     use_grid_xyz: bool = False
+    use_normals: bool = False
     z_centre: str = "block"
     voxel_size: float = 0.04
 
@@ -82,6 +86,8 @@ class BlockConfig:
             names += ("r", "g", "b")
         if self.use_normalized_xyz:
             names += ("x_norm", "y_norm", "z_norm")
+        if self.use_normals:
+            names += ("nx", "ny", "nz")
         if self.use_grid_xyz:
             names += ("x_grid", "y_grid", "z_grid")
         return names
@@ -197,7 +203,8 @@ class Block:
 
 @dataclass
 class PreparedScan:
-    """What blocks are cut from: scan-local float32 coordinates, rgb/255, the extent."""
+    """What blocks are cut from: scan-local float32 coordinates, rgb/255, the extent, and the
+    estimated normals ``(N, 3) float32`` where the block config asks for them."""
 
     xyz: np.ndarray
     rgb: np.ndarray | None
@@ -205,19 +212,35 @@ class PreparedScan:
     finite: np.ndarray
     semantic: np.ndarray | None = None
     instance: np.ndarray | None = None
+    normals: np.ndarray | None = None
 
     @classmethod
-    def from_scan(cls, scan: Scan) -> "PreparedScan":
+    def from_scan(cls, scan: Scan, normals: bool = False) -> "PreparedScan":
         finite = scan.finite_mask()
         xyz = scan.local_xyz()
         extent = xyz[finite].max(axis=0) - xyz[finite].min(axis=0) if finite.any() else np.zeros(3, np.float32)
         rgb = None if scan.rgb is None else scan.rgb.astype(np.float32) / 255.0
-        return cls(xyz, rgb, np.maximum(extent.astype(np.float64), MIN_EXTENT), finite, scan.semantic, scan.instance)
+        prep = cls(xyz, rgb, np.maximum(extent.astype(np.float64), MIN_EXTENT), finite, scan.semantic, scan.instance)
+        return prep.with_normals() if normals else prep
+
+    def with_normals(self) -> "PreparedScan":
+        """This scan with its normals estimated (itself when it has them)."""
+        if self.normals is not None:
+            return self
+        return replace(self, normals=estimate_normals(self.xyz, self.finite))
 
 
-def block_features(prep: PreparedScan, indices: np.ndarray, local: np.ndarray, absolute: np.ndarray, config: BlockConfig, rgb: np.ndarray | None = None) -> np.ndarray:
+def prepare(scan: Scan | PreparedScan, config: BlockConfig) -> PreparedScan:
+    """``scan`` ready for blocks of ``config``: prepared, with normals if the config reads them."""
+    prep = scan if isinstance(scan, PreparedScan) else PreparedScan.from_scan(scan)
+    return prep.with_normals() if config.use_normals else prep
+
+
+def block_features(prep: PreparedScan, indices: np.ndarray, local: np.ndarray, absolute: np.ndarray, config: BlockConfig,
+                   rgb: np.ndarray | None = None, normals: np.ndarray | None = None) -> np.ndarray:
     """Features ``(..., C)`` of rows ``indices`` (any shape) with block-local coordinates ``local``
-    and scan-local positions ``absolute``; ``rgb`` overrides the scan's colours (augmentation)."""
+    and scan-local positions ``absolute``; ``rgb`` and ``normals`` override the scan's colours and
+    normals (augmentation)."""
     parts = [local.astype(np.float32)]
     if config.use_rgb:
         if rgb is None:
@@ -225,6 +248,12 @@ def block_features(prep: PreparedScan, indices: np.ndarray, local: np.ndarray, a
         parts.append(rgb.astype(np.float32))
     if config.use_normalized_xyz:
         parts.append((absolute / prep.extent).astype(np.float32))
+    if config.use_normals:
+        if normals is None:
+            if prep.normals is None:
+                raise ValueError("the block config reads normals but the scan was prepared without them (blocks.prepare)")
+            normals = prep.normals[indices]
+        parts.append(normals.astype(np.float32))
     if config.use_grid_xyz:
         parts.append(grid_coordinates(local))
     return np.concatenate(parts, axis=-1)
@@ -300,7 +329,7 @@ class Tiling:
 
 def tile(scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), seed: int = 0) -> Tiling:
     """Cut the whole scan into inference samples; vectorised (one sort of (point, window) pairs)."""
-    prep = scan if isinstance(scan, PreparedScan) else PreparedScan.from_scan(scan)
+    prep = prepare(scan, config)
     n_pts = config.num_points
     finite_idx = np.flatnonzero(prep.finite)
     xyz = prep.xyz[finite_idx].astype(np.float64)
@@ -366,7 +395,7 @@ class BlockSampler:
     drawn from it (repeating rows when it has fewer), then augmentation."""
 
     def __init__(self, scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), augment: AugmentConfig = AugmentConfig(), min_points: int = 256) -> None:
-        self.prep = scan if isinstance(scan, PreparedScan) else PreparedScan.from_scan(scan)
+        self.prep = prepare(scan, config)
         self.config, self.augment, self.min_points = config, augment, min_points
         finite = np.flatnonzero(self.prep.finite)
         if len(finite) == 0:
@@ -423,12 +452,15 @@ class BlockSampler:
         cz = (float(z.min()) + float(z.max())) / 2 if self.config.z_centre == "block" else 0.0
         centre = np.array([centre_xy[0], centre_xy[1], cz])
         local = self.prep.xyz[idx].astype(np.float64) - centre
+        rotation = flip = None
         if aug.rotate_z:
             t = rng.uniform(0, 2 * np.pi)
             c, s = np.cos(t), np.sin(t)
-            local[:, :2] = local[:, :2] @ np.array([[c, s], [-s, c]])
+            rotation = np.array([[c, s], [-s, c]])
+            local[:, :2] = local[:, :2] @ rotation
         if aug.flip:
-            local[:, :2] *= np.where(rng.random(2) < 0.5, -1.0, 1.0)
+            flip = np.where(rng.random(2) < 0.5, -1.0, 1.0)
+            local[:, :2] *= flip
         local *= rng.uniform(*aug.scale)
         rgb = None
         coloured = self.config.use_rgb and self.prep.rgb is not None
@@ -442,6 +474,9 @@ class BlockSampler:
             rgb = np.clip((self.prep.rgb[idx] if rgb is None else rgb) * gain, 0, 1).astype(np.float32)
         if coloured and aug.colour_field > 0 and rng.random() < aug.colour_field:
             rgb = random_colour_field(self.prep.xyz[idx], rng)
-        features = block_features(self.prep, idx, local, centre + local, self.config, rgb)
+        normals = None
+        if self.config.use_normals and (rotation is not None or flip is not None):
+            normals = rotate_normals(self.prep.normals[idx], rotation, flip)
+        features = block_features(self.prep, idx, local, centre + local, self.config, rgb, normals)
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Block(idx, local.astype(np.float32), features, centre, num_valid, pick(self.prep.semantic), pick(self.prep.instance))

@@ -72,6 +72,7 @@ def block_config_for(config: "ModelConfig") -> "BlockConfig":
         use_rgb="r" in names,
         use_normalized_xyz="x_norm" in names,
         use_grid_xyz="x_grid" in names,
+        use_normals="nx" in names,
     )
     if blocks.feature_names != names:
         raise ModelError(f"the model's input features {list(names)} are not ones this icm3d computes "
