@@ -138,7 +138,7 @@ def test_inference_blocks_take_the_scans_normals_and_refuse_a_scan_prepared_with
     np.testing.assert_array_equal(feats[..., 9:12], tiling.prep.normals[tiling.indices[:3]])
     assert tiling.prep.with_normals() is tiling.prep  # estimated once
     plain = PreparedScan.from_scan(scan)
-    assert plain.normals is None and BlockConfig().feature_names == tile(plain, BlockConfig(num_points=1024)).config.feature_names
+    assert plain.normals is None and tile(plain, BlockConfig(num_points=1024)).prep.normals is None  # not asked, not estimated
     with pytest.raises(ValueError, match="normals"):
         from icm3d_cli.data.blocks import block_features
 
