@@ -104,6 +104,26 @@ def test_convert_keeps_everything(tmp_path, target):
     np.testing.assert_array_equal(back.extra["intensity"], scan.extra["intensity"])
 
 
+@pytest.mark.parametrize("source_name,fields", [("a.pcd", "instance=seg_id,semantic=cls"), ("a.npy", "instance=6,semantic=7")])
+def test_convert_writes_named_label_fields_as_labels(tmp_path, source_name, fields):
+    """The route docs/custom-data.md gives for PCD / NPY training data: fields named with --fields
+    come out as ``instance`` / ``semantic``, so the converted file is read back with its labels."""
+    scan = make_scan(n=40, extra=False)
+    if source_name.endswith(".npy"):  # columns x y z r g b, then instance (c6) and semantic (c7)
+        table = np.column_stack([scan.xyz, scan.rgb, scan.instance, scan.semantic]).astype(np.float64)
+        np.save(tmp_path / source_name, table)
+    else:
+        plain = type(scan)(xyz=scan.xyz, rgb=scan.rgb, extra={"seg_id": scan.instance, "cls": scan.semantic})
+        write_scan(tmp_path / source_name, plain)
+        assert read_scan(tmp_path / source_name).instance is None  # the names are not recognised alone
+    result = run("convert", "--fields", fields, str(tmp_path / source_name), str(tmp_path / "b.ply"))
+    assert result.exit_code == 0, result.stderr
+    back = read_scan(tmp_path / "b.ply")
+    np.testing.assert_array_equal(back.instance, scan.instance)
+    np.testing.assert_array_equal(back.semantic, scan.semantic)
+    assert back.field_sources["instance"] == "instance" and back.extra == {}
+
+
 def test_convert_refuses_to_overwrite(tmp_path):
     source = write_scan(tmp_path / "a.ply", make_scan(n=5))
     (tmp_path / "b.ply").write_bytes(b"keep me")

@@ -214,9 +214,19 @@ def scan_from_columns(
     )
 
 
+def label_output_name(scan: Scan, kind: str) -> str:
+    """The name a scan's own ``kind`` label ("instance" / "semantic") is written under: its source
+    name when reading recognises that name again (``label``, ``objectId``, ...), else ``kind``
+    itself -- a field named with ``--fields`` (``seg_id``, an NPY column) is written as
+    ``instance`` / ``semantic``, so the written file is read back with its labels."""
+    source = scan.field_sources.get(kind, kind)
+    aliases = INSTANCE_ALIASES if kind == "instance" else SEMANTIC_ALIASES
+    return source if source.lower() in aliases else kind
+
+
 def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict[str, np.ndarray]:
     """The ordered 1-D columns to write: x, y, z (source precision), red/green/blue (uint8), the
-    scan's own labels under their source names, its extra fields, then — with a segmentation —
+    scan's own labels (under :func:`label_output_name`), its extra fields, then — with a segmentation —
     ``instance`` (int32), ``semantic`` (int32), ``score`` (float32).
 
     When a segmentation is added, input fields whose names collide with the three output labels
@@ -237,7 +247,7 @@ def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict
     for kind in LABEL_KINDS:
         values = getattr(scan, kind)
         if values is not None:
-            put(scan.field_sources.get(kind, kind), values.astype(np.int32), "gt_")
+            put(label_output_name(scan, kind), values.astype(np.int32), "gt_")
     for name, values in scan.extra.items():
         put(name, values, "input_")
     if segmentation is not None:
