@@ -61,9 +61,12 @@ def test_instances_one_ply_each_and_an_index(labelled, tmp_path):
 
 def test_scannet_submission_layout(labelled, tmp_path):
     path, _, seg = labelled
-    assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub").exit_code == 0
+    result = run("export", path, "--to", "scannet", "-o", tmp_path / "sub")
+    assert result.exit_code == 0
     lines = (tmp_path / "sub" / "room.txt").read_text().splitlines()
-    assert len(lines) == 2  # the ceiling has no ScanNet id and is left out
+    assert len(lines) == 2  # the ceiling has no ScanNet id and is left out, and the user is told so
+    assert "1 of 3 instances left out" in result.stderr and "(ceiling 1)" in result.stderr
+    assert "(2 instances)" in result.stderr
     ids = {}
     for line in lines:
         mask_file, label, score = line.split()
@@ -78,6 +81,21 @@ def test_scannet_submission_layout(labelled, tmp_path):
     assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub2", "--label-map", label_map).exit_code == 0
     labels = sorted(int(line.split()[1]) for line in (tmp_path / "sub2" / "room.txt").read_text().splitlines())
     assert labels == [77, 99]
+
+
+def test_scannet_without_class_names_asks_for_them(labelled, tmp_path):
+    path, _, _ = labelled
+    (tmp_path / "room.icm3d.json").unlink()  # no summary beside it, no class names in the PLY
+    result = run("export", path, "--to", "scannet", "-o", tmp_path / "sub")
+    assert result.exit_code == 2 and "class names are unknown" in result.stderr and "--classes" in result.stderr
+    classes = tmp_path / "classes.txt"
+    classes.write_text("\n".join(INDOOR_CLASSES) + "\n")
+    assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub", "--classes", classes).exit_code == 0
+
+
+def test_export_without_a_format_says_it_is_required(labelled):
+    result = run("export", labelled[0])
+    assert result.exit_code == 2 and "--to FORMAT is required" in result.stderr
 
 
 def test_s3dis_annotations(labelled, tmp_path):

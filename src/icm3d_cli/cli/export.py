@@ -32,7 +32,7 @@ def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: 
                 except OSError as e:  # e.g. no permission beside the input (the file: a temporary name)
                     folder = Path(e.filename).parent if e.filename else out_dir or path.parent
                     raise UsageError(f"cannot write in {folder} ({e.strerror or e})", path) from None
-                info(f"wrote {written} ({len(cloud.instance_ids())} instances)")
+                info(f"wrote {written.path} ({written.instances} instances)")
         except typer.Exit as e:
             failures, last_code = failures + 1, e.exit_code
     if failures:
@@ -90,8 +90,10 @@ def export(
 
         if to in ("onnx", "torchscript"):
             raise UsageError(f"--to {to} exports a network: use --model MODEL")
+        if not to:
+            raise UsageError(f"--to FORMAT is required ({', '.join(FORMATS)})")
         if to not in FORMATS:
-            raise UsageError(f"--to must be one of {', '.join(FORMATS)}, onnx, torchscript (got {to or 'nothing'!r})")
+            raise UsageError(f"--to must be one of {', '.join(FORMATS)}, onnx, torchscript (got {to!r})")
         if color_by not in ("instance", "semantic"):
             raise UsageError(f"--color-by must be instance or semantic, got {color_by!r}")
         _export_clouds(inputs, to, out, overwrite, label_map, classes, fields, color_by)

@@ -36,6 +36,7 @@ input, else the file itself (NPZ), else ``class_<k>``.
 from __future__ import annotations
 
 import json
+import logging
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -47,9 +48,19 @@ from icm3d_cli.errors import InputError, UsageError
 from icm3d_cli.io.atomic import atomic_path, check_writable, write_bytes_atomic
 from icm3d_cli.scan import Scan, Segmentation
 
+log = logging.getLogger("icm3d")
+
 FORMATS = ("instances", "scannet", "s3dis", "las", "pcd", "npz", "csv", "colored-ply")
 LAS_UNCLASSIFIED = 1
 LAS_USER_BASE = 64
+
+
+@dataclass(frozen=True)
+class Exported:
+    """What exporting one cloud wrote: its main output file, and how many instances it holds."""
+
+    path: Path
+    instances: int
 
 
 @dataclass
@@ -65,6 +76,8 @@ class Labelled:
     name: str
     # files an export must never replace: the labelled file and the scan segment read
     protected: tuple[Path, ...] = ()
+    # False when no class list was found and the names are placeholders (class_0, class_1, ...)
+    names_known: bool = True
 
     def check_target(self, path: Path, overwrite: bool) -> None:
         """Refuse ``path`` if it is one of :attr:`protected` (whatever ``overwrite``), else if it
@@ -125,10 +138,12 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
         names = [str(n) for n in found] if isinstance(found, list) and found else None
     if names is None and scan.class_names:
         names = list(scan.class_names)
+    known = names is not None
     if names is None:
         top = int(semantic.max(initial=-1))
         names = [f"class_{k}" for k in range(top + 1)]
-    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), source_files(path, doc.get("input")))
+    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), source_files(path, doc.get("input")),
+                    names_known=known)
 
 
 def source_files(labelled: Path, recorded: object) -> tuple[Path, ...]:
@@ -177,7 +192,7 @@ def _lookup(label_map: Mapping[str, str], k: int, name: str) -> str | None:
     return None
 
 
-def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None) -> dict[int, int]:
+def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None, names_known: bool = True) -> dict[int, int]:
     """Class index -> ScanNet (NYU40) label id, for the classes that have one."""
     from icm3d_cli.data.classes import INDOOR_TO_SCANNET20, SCANNET20_CLASSES, SCANNET20_NYU40_IDS
 
@@ -193,6 +208,9 @@ def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None)
         if target in nyu:
             out[k] = nyu[target]
     if not out:
+        if not names_known and label_map is None:
+            raise UsageError("the class names are unknown (no X.icm3d.json beside the input, none in the file); "
+                             "pass --classes FILE, or --label-map FILE (class index -> NYU40 id)")
         raise UsageError("no class has a ScanNet label id; pass --label-map FILE (class name -> NYU40 id)")
     return out
 
@@ -267,23 +285,32 @@ def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
     return index_path
 
 
-def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
-    ids = scannet_ids(cloud.class_names, label_map)
+def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Exported:
+    """ScanNet's submission layout; instances whose class has no ScanNet id are left out (with a
+    warning naming those classes: the benchmark scores only its own classes)."""
+    ids = scannet_ids(cloud.class_names, label_map, cloud.names_known)
     main = out / f"{cloud.name}.txt"
     cloud.check_target(main, overwrite)
     lines = []
+    left_out: dict[str, int] = {}
     k = 0
     for inst in cloud.instance_ids().tolist():
         mask = cloud.instance == inst
         cls = cloud.instance_class(mask)
         if cls not in ids:
+            name = cloud.class_name(cls) if cls >= 0 else "no class"
+            left_out[name] = left_out.get(name, 0) + 1
             continue
         mask_name = f"pred_mask/{cloud.name}_{k}.txt"
         write_bytes_atomic(out / mask_name, ("\n".join(mask.astype(np.uint8).astype(str).tolist()) + "\n").encode(), overwrite=True)
         lines.append(f"{mask_name} {ids[cls]} {float(cloud.score[mask].mean()):.6f}")
         k += 1
     write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
-    return main
+    if left_out:
+        detail = ", ".join(f"{name} {n}" for name, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
+        log.warning("%s: %d of %d instances left out, their class has no ScanNet label id (%s); give them ids with "
+                    "--label-map", cloud.scan.source or cloud.name, sum(left_out.values()), k + sum(left_out.values()), detail)
+    return Exported(main, k)
 
 
 def _xyz_rgb_text(scan: Scan, mask: np.ndarray) -> bytes:
@@ -419,20 +446,22 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
 
 
 def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
-                 label_map: Mapping[str, str] | None = None, color_by: str = "instance") -> Path:
-    """Write one labelled cloud as ``to``; returns the main output file."""
-    if to == "instances":
-        return write_instances(cloud, out, overwrite)
+                 label_map: Mapping[str, str] | None = None, color_by: str = "instance") -> Exported:
+    """Write one labelled cloud as ``to``: the main output file and the instances it holds (every
+    instance, except for ``scannet``, which leaves out classes without a ScanNet id)."""
     if to == "scannet":
         return write_scannet(cloud, out, overwrite, label_map)
+    every = len(cloud.instance_ids())
+    if to == "instances":
+        return Exported(write_instances(cloud, out, overwrite), every)
     if to == "s3dis":
-        return write_s3dis(cloud, out, overwrite, label_map)
+        return Exported(write_s3dis(cloud, out, overwrite, label_map), every)
     if to == "las":
-        return write_las(cloud, out, overwrite, label_map)
+        return Exported(write_las(cloud, out, overwrite, label_map), every)
     if to == "csv":
-        return write_csv(cloud, out, overwrite)
+        return Exported(write_csv(cloud, out, overwrite), every)
     if to in ("pcd", "npz", "colored-ply"):
-        return write_copy(cloud, out, overwrite, to, color_by)
+        return Exported(write_copy(cloud, out, overwrite, to, color_by), every)
     raise UsageError(f"unknown export format {to!r} (known: {', '.join(FORMATS)}, onnx, torchscript)")
 
 
@@ -448,7 +477,7 @@ def export_files(inputs: Sequence[str | Path], to: str, out_dir: Path | None = N
     out = []
     for path in expand_labelled(inputs):
         cloud = load_labelled(path, names, fields)
-        out.append(export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by))
+        out.append(export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by).path)
     return out
 
 
