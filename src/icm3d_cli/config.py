@@ -103,6 +103,12 @@ class RunConfig:
     log_every: int = 10
     workers: int = 1
 
+    def __post_init__(self) -> None:
+        if self.workers < 0:
+            raise ValueError(f"run.workers: must be >= 0 (0: load blocks in the main process), got {self.workers}")
+        if self.log_every < 1:
+            raise ValueError(f"run.log_every: must be at least 1, got {self.log_every}")
+
 
 @dataclass(frozen=True)
 class TrainConfig:

@@ -115,6 +115,8 @@ def test_existing_run_needs_resume(tmp_path):
     ("blocks.stride=3.0", "stride"),
     ("model.backbone=resnet", "backbone"),
     ("data.mix_share=1.5", "data.mix_share"),
+    ("run.workers=-1", "run.workers: must be >= 0"),
+    ("run.log_every=0", "run.log_every"),
 ])
 def test_config_errors_name_the_key(tmp_path, setting, message):
     result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--set", setting])
@@ -125,6 +127,12 @@ def test_config_errors_name_the_key(tmp_path, setting, message):
 def test_bad_data_spec_exit_2(tmp_path):
     result = runner.invoke(app, ["train", "--data", "forest:x", "-o", str(tmp_path / "r")])
     assert result.exit_code == 2 and "forest" in result.stderr
+
+
+def test_a_missing_init_model_is_named_with_the_option_that_takes_it(tmp_path):
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--init", "no-such-model"])
+    assert result.exit_code == 4 and "'no-such-model' is missing" in result.stderr
+    assert "pass --init MODEL_FOLDER" in result.stderr and "-m MODEL_FOLDER" not in result.stderr
 
 
 def test_learning_rate_steps_down():

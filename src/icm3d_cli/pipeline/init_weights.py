@@ -133,7 +133,7 @@ def init_from_model(network: torch.nn.Module, class_names: list[str], model: str
     from icm3d_cli.model.checkpoint import load_model
     from icm3d_cli.pipeline.models import resolve_model
 
-    source_net, source_config = load_model(resolve_model(model))
+    source_net, source_config = load_model(resolve_model(model, option="--init"))
     change = FeatureChange(tuple(feature_names), tuple(source_config.feature_names)) if feature_names else None
     state, report = copy_matching(network.state_dict(), source_net.state_dict(), list(class_names),
                                   list(source_config.class_names), tuple(fresh_prefixes), change)

@@ -25,9 +25,10 @@ def shipped_models_dir() -> Path:
     return Path(__file__).resolve().parents[3] / "models"
 
 
-def resolve_model(name_or_path: str | os.PathLike[str]) -> Path:
+def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> Path:
     """A model folder: an existing path as given, else a name looked up in ``$ICM3D_MODELS``
-    (``:``-separated folders) and then in the shipped ``models/``."""
+    (``:``-separated folders) and then in the shipped ``models/``. ``option``: the command's
+    option that names the model, for the message when it is missing."""
     text = str(name_or_path)
     direct = Path(text).expanduser()
     if direct.is_dir():
@@ -44,7 +45,7 @@ def resolve_model(name_or_path: str | os.PathLike[str]) -> Path:
     where = ", ".join(str(r / text) for r in roots)
     default = " (the default model is not installed yet)" if text == DEFAULT_MODEL else ""
     raise ModelError(f"model folder {text!r} is missing{default}: looked for {where}; {hint}; "
-                     f"pass -m MODEL_FOLDER")
+                     f"pass {option} MODEL_FOLDER")
 
 
 def resolve_device(device: str) -> "torch.device":
