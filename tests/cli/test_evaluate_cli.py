@@ -130,7 +130,7 @@ def test_drop_colour_reaches_the_model_evaluation_and_needs_it(dataset, monkeypa
     from tests.pipeline.test_evaluate_model import no_instances, synthetic_model_stand_in
 
     colours: list = []
-    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu": synthetic_model_stand_in(name))
+    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu", **_: synthetic_model_stand_in(name))
     monkeypatch.setattr(segment_module, "segment_scan", no_instances(colours))
     result = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:1", "--block-workers", "0",
                                  "--drop-colour", "--json", "-"])
@@ -138,6 +138,11 @@ def test_drop_colour_reaches_the_model_evaluation_and_needs_it(dataset, monkeypa
     assert colours == [None] and json.loads(result.stdout)["data"]["colours_dropped"] is True
     alone = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--drop-colour"])
     assert alone.exit_code == 2 and "--drop-colour goes with --model" in alone.stderr
+
+
+def test_a_missing_model_is_named_with_the_option_that_takes_it():
+    result = runner.invoke(app, ["evaluate", "--model", "no-such-model", "--data", "synthetic:indoor:1"])
+    assert result.exit_code == 4 and "pass --model MODEL_FOLDER" in result.stderr
 
 
 def test_model_and_data_go_together(dataset):

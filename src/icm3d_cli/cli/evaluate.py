@@ -85,10 +85,10 @@ def evaluate(
             from icm3d_cli.cli.console import INFERENCE_THREADS, configure_torch, settings
             from icm3d_cli.pipeline import block_workers as helpers
             from icm3d_cli.pipeline.evaluate import evaluate_model
-            from icm3d_cli.pipeline.models import open_model, resolve_model
+            from icm3d_cli.pipeline.models import open_model
 
             configure_torch(default=INFERENCE_THREADS)
-            loaded = open_model(resolve_model(model, option="--model"), device=settings.device)
+            loaded = open_model(model, device=settings.device, option="--model")
             count = int(helpers.usable_cores() >= 2) if block_workers is None else block_workers
             workers = helpers.start_for_command(loaded, count, settings.threads or INFERENCE_THREADS)
             try:

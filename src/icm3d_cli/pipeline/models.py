@@ -100,8 +100,10 @@ class Model:
         return list(self.config.class_names)
 
 
-def open_model(name_or_path: str | os.PathLike[str] = DEFAULT_MODEL, device: str = "cpu", precision: str = "fp32") -> Model:
-    """Load a model folder for inference (raises :class:`ModelError`, exit 4, for a bad one)."""
+def open_model(name_or_path: str | os.PathLike[str] = DEFAULT_MODEL, device: str = "cpu", precision: str = "fp32",
+               option: str = "-m") -> Model:
+    """Load a model folder for inference (raises :class:`ModelError`, exit 4, for a bad one;
+    ``option`` as in :func:`resolve_model`)."""
     import torch
 
     from icm3d_cli.model.checkpoint import WEIGHTS_FILE, load_model, read_model_config
@@ -109,7 +111,7 @@ def open_model(name_or_path: str | os.PathLike[str] = DEFAULT_MODEL, device: str
 
     if precision not in ("fp32", "bf16"):
         raise UsageError(f"--precision must be fp32 or bf16, got {precision!r}")
-    folder = resolve_model(name_or_path)
+    folder = resolve_model(name_or_path, option)
     dev = resolve_device(device)
     network, config = load_model(folder, device=dev)
     _, doc = read_model_config(folder)
