@@ -92,6 +92,27 @@ def test_verbose_shows_traceback(tmp_path):
     assert result.exit_code == 3 and "Traceback" in result.stderr
 
 
+@pytest.mark.parametrize("typed,meant", [
+    (["segment", "a.ply", "--verbose"], ["--verbose", "segment", "a.ply"]),
+    (["--threads", "2", "info", "-q", "a.ply"], ["--threads", "2", "-q", "info", "a.ply"]),
+    (["--device", "cpu", "segment", "a.ply", "-v", "-o", "out"], ["--device", "cpu", "-v", "segment", "a.ply", "-o", "out"]),
+    (["--verbose", "info", "a.ply"], ["--verbose", "info", "a.ply"]),
+    (["info", "--", "--verbose"], ["info", "--", "--verbose"]),  # a file named --verbose
+    (["--help"], ["--help"]),
+])
+def test_global_flags_after_the_subcommand_move_in_front_of_it(typed, meant):
+    from icm3d_cli.cli.app import hoist_global_flags
+
+    assert hoist_global_flags(typed) == meant
+
+
+def test_verbose_after_the_subcommand_shows_the_traceback(tmp_path):
+    (tmp_path / "bad.ply").write_text("not a ply\n")
+    done = subprocess.run([sys.executable, "-m", "icm3d_cli", "info", str(tmp_path / "bad.ply"), "--verbose"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 3 and "Traceback" in done.stderr
+
+
 @pytest.mark.parametrize("target", ["b.ply", "b.npz", "b.pcd"])
 def test_convert_keeps_everything(tmp_path, target):
     scan = make_scan(n=77, dtype=np.float64)

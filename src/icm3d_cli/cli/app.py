@@ -52,11 +52,44 @@ def main_options(
     threads: Annotated[int | None, typer.Option("--threads", help="CPU threads for the network (default: all cores for train and export, 1 for segment and evaluate, whose per-window work is small: use --workers for more files at once).")] = None,
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
 ) -> None:
-    """Global options, placed before the subcommand: icm3d --quiet segment scans/."""
+    """Global options, placed before the subcommand: icm3d --quiet segment scans/ (--verbose and
+    --quiet are also understood after it)."""
     console.configure(verbose, quiet, device, threads)
 
 
+GLOBAL_FLAGS = ("--verbose", "-v", "--quiet", "-q")
+GLOBAL_VALUE_OPTIONS = ("--device", "--threads")
+
+
+def hoist_global_flags(args: list[str]) -> list[str]:
+    """``args`` with the global on/off flags (``--verbose``, ``--quiet``) that were typed after the
+    subcommand moved in front of it, so ``icm3d segment x.ply --verbose`` works as ``icm3d
+    --verbose segment x.ply``. No subcommand has options of these names, and they take no value,
+    so moving them changes nothing else; anything after ``--`` stays where it is."""
+    end = args.index("--") if "--" in args else len(args)
+    command, i = None, 0
+    while i < end:  # the subcommand: the first word that is not a global option or its value
+        if args[i] in GLOBAL_VALUE_OPTIONS:
+            i += 2
+            continue
+        if not args[i].startswith("-"):
+            command = i
+            break
+        i += 1
+    if command is None:
+        return list(args)
+    late = [i for i in range(command + 1, end) if args[i] in GLOBAL_FLAGS]
+    if not late:
+        return list(args)
+    moved = [args[i] for i in late]
+    rest = [a for i, a in enumerate(args) if i not in set(late)]
+    return rest[:command] + moved + rest[command:]
+
+
 def main() -> None:
+    import sys
+
+    sys.argv[1:] = hoist_global_flags(sys.argv[1:])
     # Before torch loads: OpenMP threads that spin while waiting make torch many times slower as
     # soon as another process uses the cores (measured: 1M points in 152 s instead of 30 s).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
