@@ -160,6 +160,8 @@ def test_out_dir_keeps_subfolders_and_globs_skip_own_outputs(tmp_path, model):
     assert result.exit_code == 0, result.stderr
     assert (tmp_path / "out" / "x" / "r.icm3d.ply").is_file() and (tmp_path / "out" / "y" / "r.icm3d.ply").is_file()
     assert (tmp_path / "out" / "summary.json").is_file()
+    flat = run("segment", tmp_path / "in", "-m", model, "-o", tmp_path / "out2")
+    assert flat.exit_code == 3 and "in subfolders: add --recursive" in flat.stderr
     collide = run("segment", tmp_path / "in" / "x" / "r.ply", tmp_path / "in" / "y" / "r.ply", "-m", model, "-o", tmp_path / "flat")
     assert collide.exit_code == 2 and "would both write" in collide.stderr
     scan_file(tmp_path / "g" / "s.ply")
@@ -186,6 +188,8 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
     assert run("segment", src, "-m", model, "--workers", "0").exit_code == 2
     assert run("segment", src, "-m", model, "--score-threshold", "2").exit_code == 2
     assert run("segment", src, "-m", model, "--precision", "fp8").exit_code == 2
+    negative = run("segment", src, "-m", model, "--voxel-size", "-1")
+    assert negative.exit_code == 2 and "0 (keep every point) or positive" in negative.stderr
     bad_helpers = run("segment", src, "-m", model, "--block-workers", "-1")
     assert bad_helpers.exit_code == 2 and "--block-workers" in bad_helpers.stderr
     assert run("segment", src, "-m", tmp_path / "nomodel").exit_code == 4

@@ -71,7 +71,7 @@ def segment(
     block_size: Annotated[float | None, typer.Option("--block-size", help="Block edge in metres (default: the model's, usually 1.0).")] = None,
     stride: Annotated[float | None, typer.Option("--stride", help="Block stride in metres (default: the model's, usually 0.5).")] = None,
     score_threshold: Annotated[float | None, typer.Option("--score-threshold", help="Keep cubes scoring above this (default: the model's, usually 0.3; no effect for a model that decodes by votes, as the default does).")] = None,
-    nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's, usually 0.3).")] = None,
+    nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's: 0.2 for indoor-synthetic, 0.3 for scannet-dev).")] = None,
     min_points: Annotated[int | None, typer.Option("--min-points", help="Drop block instances of fewer network points (voxels) (default: the model's).")] = None,
     scan_min_points: Annotated[int | None, typer.Option("--scan-min-points", help="Drop merged instances of fewer network points (voxels); 0: --min-points (default: the model's, 100 for indoor-synthetic).")] = None,
     voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models).")] = None,

@@ -93,7 +93,8 @@ class SegmentOptions:
         for name in ("block_size", "stride", "voxel_size"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > (0 if name != "voxel_size" else -1e-12)):
-                raise UsageError(f"--{name.replace('_', '-')} must be positive, got {value}")
+                least = "positive" if name != "voxel_size" else "0 (keep every point) or positive"
+                raise UsageError(f"--{name.replace('_', '-')} must be {least}, got {value}")
         for name in ("score_threshold", "nms_iou"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:

@@ -178,7 +178,10 @@ def plan_jobs(inputs: Sequence[str | Path], out_dir: Path | None = None, recursi
                 dest = out_dir
             targets.append((path, dest))
     if not targets:
-        raise InputError("no point-cloud files found", ", ".join(str(i) for i in inputs))
+        hint = ""
+        if not recursive and any(Path(str(i)).is_dir() and expand_inputs([i], recursive=True) for i in inputs):
+            hint = " (there are some in subfolders: add --recursive)"
+        raise InputError(f"no point-cloud files found{hint}", ", ".join(str(i) for i in inputs))
     jobs, owners = [], {}
     for i, (path, dest) in enumerate(targets):
         stem = output_stem(path)
