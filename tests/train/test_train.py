@@ -135,6 +135,16 @@ def test_a_missing_init_model_is_named_with_the_option_that_takes_it(tmp_path):
     assert "pass --init MODEL_FOLDER" in result.stderr and "-m MODEL_FOLDER" not in result.stderr
 
 
+def test_a_log_file_gets_plain_progress_lines(tmp_path):
+    """Where stderr is no terminal (nohup, CI), progress is a plain line every run.log_every steps."""
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "r"), "--steps", "3",
+                                 "--set", "run.log_every=2", "--set", "validation.every=0"])
+    assert result.exit_code == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("step ")]
+    assert [line.split()[1] for line in lines] == ["2/3", "3/3"]
+    assert all(" total " in line and " eta " in line for line in lines) and "done: 3 steps in" in result.stderr
+
+
 def test_learning_rate_steps_down():
     cfg = tiny("optim.lr=0.001", "optim.lr_decay=0.5", "optim.lr_decay_steps=10")
     assert [learning_rate(cfg, s) for s in (0, 9, 10, 25)] == [0.001, 0.001, 0.0005, 0.00025]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -72,23 +73,43 @@ def train(
 
         command = "icm3d " + " ".join(sys.argv[1:]) if "train" in sys.argv[1:] else ""  # as typed, global options too
         state = _with_progress(lambda progress: run_training(cfg, out, resume=resume, device=settings.device,
-                                                             progress=progress, log=info, command=command), cfg.optim.steps)
+                                                             progress=progress, log=info, command=command),
+                               cfg.optim.steps, cfg.run.log_every)
         best = f"; best {cfg.validation.best_metric} {state.best:.3f} at step {state.best_step}" if state.best is not None else ""
-        info(f"done: {state.step} steps in {state.seconds / 60:.1f} min{best}; model folders in {out / 'checkpoints'}")
+        took = f"{state.seconds / 60:.1f} min" if state.seconds >= 60 else f"{state.seconds:.0f} s"
+        info(f"done: {state.step} steps in {took}{best}; model folders in {out / 'checkpoints'}")
 
 
-def _with_progress(run, total: int):
+def _loss_text(terms: dict[str, float]) -> str:
+    return " ".join(f"{k} {v:.3f}" for k, v in terms.items() if k != "lr") + f" lr {terms['lr']:.1e}"
+
+
+def _with_progress(run, total: int, every: int):
+    """Run ``run(progress)`` with a Rich progress bar on a terminal; where stderr is a file or a
+    pipe (a long run under nohup, a CI log), one plain line every ``every`` steps instead."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     if settings.quiet:
         return run(None)
+    if not stderr.is_terminal:
+        start, first = time.monotonic(), []
+
+        def plain(step: int, steps: int, terms: dict[str, float]) -> None:
+            if not first:  # a resumed run's first step here is not 1
+                first.append(step)
+            if step % max(every, 1) and step != steps:
+                return
+            elapsed = time.monotonic() - start
+            eta = elapsed / (step - first[0] + 1) * (steps - step)
+            info(f"step {step}/{steps} {_loss_text(terms)} elapsed {elapsed / 60:.1f} min eta {eta / 60:.1f} min")
+
+        return run(plain)
     columns = (TextColumn("step {task.completed}/{task.total}"), BarColumn(), TextColumn("{task.fields[terms]}"),
                TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=False) as bar:
         task = bar.add_task("train", total=total, terms="")
 
         def progress(step: int, steps: int, terms: dict[str, float]) -> None:
-            text = " ".join(f"{k} {v:.3f}" for k, v in terms.items() if k != "lr") + f" lr {terms['lr']:.1e}"
-            bar.update(task, completed=step, terms=text)
+            bar.update(task, completed=step, terms=_loss_text(terms))
 
         return run(progress)

@@ -135,6 +135,9 @@ def export_network(model: Model, to: str, path: Path, tolerance: float = 1e-4, o
         # torch marks torch.jit and the TorchScript-based ONNX exporter deprecated; the
         # torch.export-based ONNX exporter needs onnxscript, which icm3d does not require
         warnings.simplefilter("ignore", DeprecationWarning)
+        # the tracer's notes on Python values taken as constants: what they warn of is what the
+        # check below measures, on two sample inputs of different batch sizes
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
         if to == "torchscript":
             with torch.no_grad():
                 traced = torch.jit.trace(flat, example, check_trace=False)

@@ -235,7 +235,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if val_ds is not None and dist.main and config.validation.every > 0:
         refs = sorted(val_ds.scenes, key=lambda r: r.name)[: config.validation.max_scans]
         val_scans = [ref.load() for ref in refs]
-        log(f"validation: {len(val_scans)} scans of {val_ds.spec}")
+        log(f"validation: {len(val_scans)} scan{'s' if len(val_scans) != 1 else ''} of {val_ds.spec}")
     metadata = {"training": {"command": command, "data": config.data.train, "val": config.data.val or "(split of data)",
                              "config": config.to_dict()}}
     if mix_ds is not None:
