@@ -73,7 +73,9 @@ def test_binary_garbage_as_text(tmp_path):
 
 def test_not_a_ply(tmp_path):
     (tmp_path / "a.ply").write_text("hello world\n")
-    assert "PLY" in read_error(tmp_path / "a.ply")
+    assert "not a PLY file" in read_error(tmp_path / "a.ply")
+    (tmp_path / "b.ply").write_bytes(bytes(range(256)) * 4)  # binary garbage: no decoding error shown
+    assert "not a PLY file" in read_error(tmp_path / "b.ply")
 
 
 def test_ply_without_vertices(tmp_path):

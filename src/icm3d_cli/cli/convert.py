@@ -25,7 +25,9 @@ def convert(
     """
     with report_errors():
         from icm3d_cli.io import read_scan, write_scan
+        from icm3d_cli.io.atomic import check_writable
 
+        check_writable(target, overwrite)  # before a long read of a large source
         scan = read_scan(source, fmt=fmt, fields=fields)
         write_scan(target, scan, overwrite=overwrite, ascii=ascii)
         info(f"wrote {target} ({scan.num_points:,} points)")

@@ -22,6 +22,9 @@ def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
 
     try:
         with open(path, "rb") as f:
+            if f.read(4).rstrip(b"\r\n") != b"ply":
+                raise InputError("not a PLY file (it does not start with 'ply')", path)
+            f.seek(0)
             ply = PlyData.read(f)
     except PlyParseError as e:
         raise InputError(f"malformed PLY ({e})", path) from e
