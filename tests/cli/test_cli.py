@@ -52,6 +52,14 @@ def test_info_table_and_json(tmp_path):
     assert row["label_fields"]["instance"] == "instance"
 
 
+def test_info_table_names_a_few_fields_and_counts_the_rest():
+    from icm3d_cli.cli.info import TABLE_FIELDS, _field_list
+
+    names = [f"f{i}" for i in range(TABLE_FIELDS + 4)]
+    assert _field_list(names) == ", ".join(names[:TABLE_FIELDS]) + " +4 more (--json lists them)"
+    assert _field_list(names[:2]) == "f0, f1" and _field_list([]) == "-"
+
+
 def test_info_bad_file_one_line_exit_3(tmp_path):
     (tmp_path / "bad.ply").write_text("not a ply\n")
     result = run("info", str(tmp_path / "bad.ply"))

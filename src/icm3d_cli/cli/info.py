@@ -46,6 +46,17 @@ def _files_of(path: Path) -> list[Path]:
     return files
 
 
+TABLE_FIELDS = 6  # other fields named per file in the table (--json lists every one)
+
+
+def _field_list(names: list[str]) -> str:
+    """The table's "other fields" cell: the first few names, then how many more."""
+    if not names:
+        return "-"
+    more = len(names) - TABLE_FIELDS
+    return ", ".join(names[:TABLE_FIELDS]) + (f" +{more} more (--json lists them)" if more > 0 else "")
+
+
 def info(
     inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ), folders of them, or globs.", show_default=False)],
     fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las) instead of by suffix.")] = None,
@@ -90,7 +101,7 @@ def info(
                 r["precision"].replace("float", "f"), extent, "yes" if r["colours"] else "no",
                 "-" if r["instances"] is None else str(r["instances"]),
                 "-" if r["semantic_classes"] is None else str(r["semantic_classes"]),
-                ", ".join(r["extra_fields"]) or "-",
+                _field_list(list(r["extra_fields"])),
             )
         stdout.print(table)
     if failures:
