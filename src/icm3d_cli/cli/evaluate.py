@@ -66,7 +66,7 @@ def evaluate(
 ) -> None:
     """Score predicted instances against ground truth, as the benchmarks compute it.
 
-    Protocols: ScanNet AP (mAP over IoU 0.50:0.95, AP50, AP25, as the official script), S3DIS
+    Protocols: ScanNet AP (mAP over IoU 0.50:0.05:0.90, AP50, AP25, as the official script), S3DIS
     mCov/mWCov/mPrec/mRec (SGPN/ASIS protocol), semantic IoU and accuracy, and class-agnostic AP and
     coverage for class-free methods. Tables in percent on stdout.
     """
