@@ -78,11 +78,9 @@ def hoist_global_flags(args: list[str]) -> list[str]:
         i += 1
     if command is None:
         return list(args)
-    late = [i for i in range(command + 1, end) if args[i] in GLOBAL_FLAGS]
-    if not late:
-        return list(args)
-    moved = [args[i] for i in late]
-    rest = [a for i, a in enumerate(args) if i not in set(late)]
+    late = {i for i in range(command + 1, end) if args[i] in GLOBAL_FLAGS}
+    moved = [args[i] for i in sorted(late)]
+    rest = [a for i, a in enumerate(args) if i not in late]
     return rest[:command] + moved + rest[command:]
 
 
