@@ -79,8 +79,11 @@ def test_float16_folder_is_half_the_size_and_close(saved, tmp_path):
     loaded, _ = load_model(half)
     assert all(p.dtype == torch.float32 for p in loaded.parameters())
     a, b = infer(net, f, nb), infer(loaded, f, nb)
-    torch.testing.assert_close(a.proj, b.proj, atol=2e-2, rtol=0)
-    torch.testing.assert_close(a.sem_prob, b.sem_prob, atol=2e-2, rtol=0)
+    # float16 weights keep ~3.3 digits: outputs differ by about 1e-5 (measured 8e-6), far below
+    # what these untrained outputs span (proj 0.48-0.53)
+    for key in ("proj", "sem_prob", "cube_score"):
+        torch.testing.assert_close(getattr(a, key), getattr(b, key), atol=1e-4, rtol=0)
+    assert not torch.equal(a.proj, b.proj)  # the weights were rounded, not kept in float32
     doc = json.loads((half / CONFIG_FILE).read_text())
     doc["weights"]["dtype"] = "float32"  # the header says float16: refused, never reinterpreted
     (half / CONFIG_FILE).write_text(json.dumps(doc))

@@ -129,11 +129,20 @@ def test_bf16_paths_are_close_to_fp32(name):
     ref = infer(net, feats, nb)
     auto = infer(net, feats, nb, precision="bf16")
     pure = infer(to_inference(net, dtype=torch.bfloat16), feats, nb)
-    for pred in (auto, pure):
+    # bf16 keeps about 3 significant digits: errors measured 1e-4..3e-4, except the centroid head's
+    # maps in pure bf16 (boxes drawn from bf16 offsets, a min of ramps: 1.6e-2). An untrained
+    # network's outputs span little (cube scores 0.0083-0.0088), so the pattern across points is
+    # checked too: a constant or unrelated output would fail the correlation.
+    proj_tol = 2e-3 if name == "pointnet2-project" else 3e-2
+    for pred, tol in ((auto, min(proj_tol, 3e-3)), (pure, proj_tol)):
         assert pred.proj.dtype == torch.float32
-        assert (pred.proj - ref.proj).abs().max() < 0.05
-        assert (pred.cube_score - ref.cube_score).abs().max() < 0.05
-        assert (pred.sem_prob - ref.sem_prob).abs().max() < 0.05
+        assert 0 < (pred.proj - ref.proj).abs().max() < tol  # > 0: the bf16 path did run
+        assert (pred.cube_score - ref.cube_score).abs().max() < 1e-3
+        assert (pred.sem_prob - ref.sem_prob).abs().max() < 2e-3
+        # cube scores span about 5e-4 here, a few bf16 steps: their pattern survives less exactly
+        for key, least in (("proj", 0.95), ("cube_score", 0.6), ("sem_prob", 0.95)):
+            a, b = getattr(pred, key).flatten().double(), getattr(ref, key).flatten().double()
+            assert torch.corrcoef(torch.stack([a, b]))[0, 1] > least, key
 
 
 def test_batch_equals_single_blocks():

@@ -316,6 +316,13 @@ def test_scan_min_points_drops_small_merged_ids_but_not_the_blocks_instances() -
     assert [(i.class_id, i.num_points) for i in only_big.instances] == [(2, 20)]
     assert (only_big.instance == 1).all()
     assert merge(xyz, [piece], min_points=8, scan_min_points=1).instances == []  # rule 4 drops it anyway
+    # ... and rule 4 keeps its own minimum: two 6-point block pieces of one object (columns 0-2 and
+    # 1-3), each under scan_min_points 8, are merged first and their 8-point id stays
+    cols = np.tile(np.arange(10), 2)
+    left, right = np.flatnonzero(cols <= 2), np.flatnonzero((cols >= 1) & (cols <= 3))
+    joined = merge(xyz, [block(left, np.ones(6), [1]), block(right, np.ones(6), [1])], min_points=4, scan_min_points=8)
+    assert [(i.class_id, i.num_points) for i in joined.instances] == [(1, 8)]
+    np.testing.assert_array_equal(np.flatnonzero(joined.instance), np.flatnonzero(cols <= 3))
 
 
 def test_from_instances_builds_the_label_rows() -> None:

@@ -32,9 +32,16 @@ def random_blocks(seed: int) -> tuple[np.ndarray, list[BlockPrediction], dict]:
     settings = dict(voxel_size=float(rng.choice([0.05, 0.1, 0.2])),
                     overlap_threshold=float(rng.choice([0.1, 0.25, 0.5])),
                     min_points=int(rng.choice([1, 5, 15])))
-    if seed % 3 == 0:  # the whole-scan minimum apart from the blocks' one
-        settings["scan_min_points"] = int(rng.choice([1, 20, 60]))
+    if seed % 3 == 0:  # the whole-scan minimum apart from the blocks' one, where it drops ids
+        settings["scan_min_points"] = scan_minimum_that_matters(xyz, blocks, settings)
     return xyz, blocks, settings
+
+
+def scan_minimum_that_matters(xyz: np.ndarray, blocks: list[BlockPrediction], settings: dict) -> int:
+    """A ``scan_min_points`` above a third of the ids that the same merge without one gives, so
+    that rule 8's own minimum changes the result (a fixed value may drop no id at all)."""
+    sizes = sorted(i.num_points for i in merge_blocks(xyz, blocks, NUM_CLASSES, **settings).instances)
+    return sizes[len(sizes) // 3] + 1
 
 
 def scramble_padding(b: BlockPrediction, rng: np.random.Generator) -> BlockPrediction:
@@ -63,6 +70,10 @@ def test_merge_matches_the_reference(seed: int) -> None:
     got = merge_blocks(xyz, blocks, NUM_CLASSES, **settings)
     want = reference_merge(xyz, blocks, NUM_CLASSES, **settings)
     assert_same(got, want)
+    if "scan_min_points" in settings:  # it did drop ids: fewer than without it, none below it
+        plain = {k: v for k, v in settings.items() if k != "scan_min_points"}
+        assert len(got.instances) < len(merge_blocks(xyz, blocks, NUM_CLASSES, **plain).instances)
+        assert min(i.num_points for i in got.instances) >= settings["scan_min_points"]
     # the sets are not trivial: several ids, some points unlabelled, non-finite points among them
     assert len(got.instances) >= 2 and (got.instance == 0).any()
     assert np.isnan(xyz[:, 0]).any() and (got.instance[np.isnan(xyz[:, 0])] == 0).all()
