@@ -79,9 +79,10 @@ def test_a_run_with_a_mix_in_records_it_and_keeps_the_training_classes(tmp_path)
     assert bad.exit_code == 2 and "forest" in bad.stderr and not (tmp_path / "bad").exists()
 
 
-def test_a_model_trained_with_normals_segments_a_scan(tmp_path):
+def test_a_model_trained_with_normals_segments_a_scan(tmp_path, monkeypatch):
     """``blocks.use_normals``: training reads them, the model folder records them, and segment
     estimates them for a scan it has never seen (the inference path of the feature)."""
+    import icm3d_cli.data.blocks as blocks_module
     from tests.cli.test_segment_cli import scan_file
 
     run = tmp_path / "run"
@@ -91,8 +92,17 @@ def test_a_model_trained_with_normals_segments_a_scan(tmp_path):
     model = open_model(run / "checkpoints" / "last")
     assert model.config.feature_names[-3:] == ("nx", "ny", "nz") and model.blocks.use_normals
     src = scan_file(tmp_path / "room.ply", nan=True)
-    seg = runner.invoke(app, ["--threads", "1", "segment", str(src), "-m", str(run / "checkpoints" / "last")])
+    estimated, estimate = [], blocks_module.estimate_normals
+
+    def counting(xyz, finite):
+        estimated.append(int(finite.sum()))
+        return estimate(xyz, finite)
+
+    monkeypatch.setattr(blocks_module, "estimate_normals", counting)
+    seg = runner.invoke(app, ["--threads", "1", "segment", str(src), "-m", str(run / "checkpoints" / "last"),
+                              "--block-workers", "0"])
     assert seg.exit_code == 0, seg.stderr
+    assert len(estimated) == 1 and estimated[0] > 0  # once for the (thinned) scan, on its finite points
     from icm3d_cli.io import read_scan
 
     labelled = read_scan(tmp_path / "room.icm3d.ply")
@@ -240,12 +250,26 @@ def test_two_rank_ddp_keeps_identical_weights(tmp_path):
     assert ddp == [{"kind": "ddp", "step": 3, "ranks": 2, "weights_identical": True}]
 
 
-@pytest.mark.parametrize("path", sorted(Path("configs").glob("*.toml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.toml")), ids=lambda p: p.name)
 def test_every_ready_config_is_valid(path):
-    """The configs in configs/ parse strictly (no stale key) and name a valid model and blocks."""
+    """The configs in configs/ parse strictly (no stale key), and the network they describe runs
+    on the blocks they describe (features as training makes them, normals included)."""
+    from icm3d_cli.data.blocks import tile
+    from icm3d_cli.model.network import build_network, infer
+    from icm3d_cli.model.neighbours import compute_batch
+    from tests.conftest import make_scan
+
     config = resolve_config(path, [])
-    assert config.blocks.num_features == len(config.blocks.feature_names)
     assert config.optim.steps > 0
+    model = config.with_data_classes(("wall", "floor", "chair")).model
+    assert model.in_channels == config.blocks.num_features
+    scan = make_scan(n=3000)
+    scan.xyz = (scan.xyz / np.array([8.0, 6.0, 3.0]) * [1.2, 1.2, 2.0]).astype(np.float32)  # about one block
+    _, xyz, features = next(tile(scan, config.blocks, seed=0).batches(1))
+    network = build_network(model).eval()
+    pred = infer(network, torch.from_numpy(features), compute_batch(list(xyz), model))
+    assert features.shape[-1] == model.in_channels and pred.sem_prob.shape[-1] == 3
+    assert torch.isfinite(pred.sem_prob).all()
 
 
 def test_frozen_batchnorm_keeps_its_statistics_while_the_rest_learns(tmp_path):
@@ -261,7 +285,8 @@ def test_frozen_batchnorm_keeps_its_statistics_while_the_rest_learns(tmp_path):
     learnt = [k for k in a if k not in stats]
     assert stats and learnt
     assert all(torch.equal(a[k], f[k]) for k in stats)
-    assert not all(torch.equal(a[k], p[k]) for k in stats)
+    means = [k for k in stats if k.endswith("running_mean")]  # num_batches_tracked always moves
+    assert means and any(not torch.equal(a[k], p[k]) for k in means)
     assert not all(torch.equal(a[k], f[k]) for k in learnt)
 
 
