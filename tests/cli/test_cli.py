@@ -129,8 +129,14 @@ def test_convert_keeps_everything(tmp_path, target):
     assert result.exit_code == 0, result.stderr
     back = read_scan(tmp_path / target)
     np.testing.assert_array_equal(back.xyz, scan.xyz)
+    assert back.xyz.dtype == np.float64
+    np.testing.assert_array_equal(back.rgb, scan.rgb)
     np.testing.assert_array_equal(back.instance, scan.instance)
-    np.testing.assert_array_equal(back.extra["intensity"], scan.extra["intensity"])
+    np.testing.assert_array_equal(back.semantic, scan.semantic)
+    assert back.extra.keys() == scan.extra.keys()
+    for name, values in scan.extra.items():
+        np.testing.assert_array_equal(back.extra[name], values)
+        assert back.extra[name].dtype == values.dtype, name
 
 
 @pytest.mark.parametrize("source_name,fields", [("a.pcd", "instance=seg_id,semantic=cls"), ("a.npy", "instance=6,semantic=7")])
@@ -191,7 +197,9 @@ def test_real_subprocess(tmp_path):
     assert missing.stderr.strip() == f"error: {tmp_path / 'none.ply'}: no such file"
 
 
-def test_help_does_not_import_heavy_modules():
-    code = "import sys, icm3d_cli.cli.app; bad = [m for m in ('torch', 'open3d') if m in sys.modules]; print(bad)"
+@pytest.mark.parametrize("argv", [["--help"], ["segment", "--help"], ["train", "--help"], ["export", "--help"]])
+def test_help_does_not_import_heavy_modules(argv):
+    code = ("import sys\nfrom icm3d_cli.cli.app import app\ntry:\n    app(%r)\nexcept SystemExit:\n    pass\n"
+            "print('HEAVY', [m for m in ('torch', 'open3d', 'numpy') if m in sys.modules])" % argv)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert done.stdout.strip() == "[]"
+    assert "Usage" in done.stdout and done.stdout.strip().splitlines()[-1] == "HEAVY []"

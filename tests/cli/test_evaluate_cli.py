@@ -107,12 +107,18 @@ def test_exclude_classes_unknown_name(dataset):
 
 
 def test_partial_prediction_lowers_coverage(tmp_path):
-    make_pair(tmp_path, "s", n=3000, drop=1500)
+    inst = make_pair(tmp_path, "s", n=3000, drop=1500)
     (tmp_path / "classes.txt").write_text("a\nb\nc\n")
     result = runner.invoke(app, ["evaluate", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"),
                                  "--classes", str(tmp_path / "classes.txt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
     metrics = json.loads(result.stdout)
-    assert 0.3 < metrics["s3dis"]["mCov"] < 0.7  # about half of each instance predicted
+    # each prediction is its GT instance less the dropped points: IoU = the share kept; Cov is the
+    # mean of those per class, mCov the mean over the three classes
+    kept = np.arange(len(inst)) >= 1500
+    share = {k: kept[inst == k].mean() for k in range(1, 6)}
+    per_class = [np.mean([share[k] for k in share if k % 3 == c]) for c in range(3)]
+    assert metrics["s3dis"]["mCov"] == pytest.approx(np.mean(per_class), abs=1e-9)
 
 
 def test_pair_files_duplicate_key(tmp_path):

@@ -91,6 +91,7 @@ def test_scannet_without_class_names_asks_for_them(labelled, tmp_path):
     classes = tmp_path / "classes.txt"
     classes.write_text("\n".join(INDOOR_CLASSES) + "\n")
     assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub", "--classes", classes).exit_code == 0
+    assert len((tmp_path / "sub" / "room.txt").read_text().splitlines()) == 2  # chair and desk, as with the summary
 
 
 def test_export_without_a_format_says_it_is_required(labelled):

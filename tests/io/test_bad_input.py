@@ -75,7 +75,8 @@ def test_not_a_ply(tmp_path):
     (tmp_path / "a.ply").write_text("hello world\n")
     assert "not a PLY file" in read_error(tmp_path / "a.ply")
     (tmp_path / "b.ply").write_bytes(bytes(range(256)) * 4)  # binary garbage: no decoding error shown
-    assert "not a PLY file" in read_error(tmp_path / "b.ply")
+    message = read_error(tmp_path / "b.ply")
+    assert "not a PLY file" in message and "codec" not in message
 
 
 def test_ply_without_vertices(tmp_path):

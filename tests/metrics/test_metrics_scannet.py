@@ -152,8 +152,9 @@ def test_small_gt_are_not_counted_and_their_overlap_is_ignored():
     assert ap_of(evaluate([scan], AB, min_points=5)) == {"AP": 1.0, "AP50": 1.0, "AP25": 1.0}
     # without the size rule GT 2 counts, and prediction 2 matches it at .25 only
     r = evaluate([scan], AB, min_points=1)
-    assert ap_of(r)["AP25"] == 1.0
-    assert ap_of(r)["AP50"] < 1.0
+    # prediction 2 ranks first and is a false positive at >= .5 (3 void of 6 is not > .5), then
+    # prediction 1 finds GT 1 of the two: the script's curve gives 0.125 at every threshold >= .5
+    assert ap_of(r) == {"AP": 0.125, "AP50": 0.125, "AP25": 1.0}
 
 
 def test_small_overlap_counts_as_ignored_only_for_the_same_class():

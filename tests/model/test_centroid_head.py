@@ -184,8 +184,9 @@ def test_every_centroid_head_parameter_gets_a_gradient():
     net = build_network(config).train()
     terms = compute_losses(net(torch.from_numpy(feats)[None], nb), [build_targets(xyz, instance, semantic, config)])
     terms["total"].backward()
-    missing = [n for n, p in net.named_parameters() if n.startswith("category.") and (p.grad is None or not torch.isfinite(p.grad).all())]
-    assert not missing
+    missing = [n for n, p in net.named_parameters() if n.startswith("category.")
+               and (p.grad is None or not torch.isfinite(p.grad).all() or not p.grad.abs().sum() > 0)]
+    assert not missing  # every instance-head parameter gets a finite, non-zero gradient
     assert {"offset", "objectness"} <= set(terms)
 
 

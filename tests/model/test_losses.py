@@ -104,6 +104,7 @@ def test_block_without_instances_and_all_ignored_semantics():
     assert float(terms["category"].detach()) == 0.0 and float(terms["semantic"].detach()) == 0.0
     assert float(terms["score"]) > 0
     terms["total"].backward()
+    assert out.proj_logits.grad is not None and torch.isfinite(out.proj_logits.grad).all()  # no 0/0 from empty Dice
 
 
 @pytest.mark.parametrize("paradigm", ["project", "flatten"])
