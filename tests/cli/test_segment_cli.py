@@ -17,6 +17,7 @@ from tests.pipeline.test_segment_models import box_room, make_model_folder
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[2]
 TRAINED = REPO / "models" / "indoor-synthetic"
+TABLETOP = REPO / "models" / "tabletop-synthetic"
 
 
 def run(*args: str):
@@ -203,6 +204,15 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
     assert quiet.exit_code == 0 and "--scale" not in quiet.stderr
 
 
+def test_a_small_scan_with_a_room_model_names_the_tabletop_model(tmp_path, model):
+    src = scan_file(tmp_path / "t.ply")  # 2.0 x 1.5 m; the test model cuts 1 m blocks
+    small = run("segment", src, "-m", model, "-o", tmp_path / "small")
+    assert small.exit_code == 0 and "for a tabletop scene try -m tabletop-synthetic" in small.stderr
+    assert (tmp_path / "small" / "t.icm3d.ply").is_file()  # a hint, not a refusal
+    larger = run("segment", src, "-m", model, "--scale", "2", "-o", tmp_path / "larger")
+    assert larger.exit_code == 0 and "tabletop" not in larger.stderr
+
+
 def test_a_score_threshold_for_a_model_that_decodes_by_votes_is_flagged(tmp_path, model):
     src = scan_file(tmp_path / "v.ply")
     votes = run("segment", src, "-m", TRAINED, "--score-threshold", "0.5", "-o", tmp_path / "votes")
@@ -293,6 +303,23 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
     summary = json.loads((out / "summary.json").read_text())
     assert summary["num_files"] == 8 and summary["num_skipped"] == len(done) and summary["num_ok"] == 8 - len(done)
 
+def objects_found(gt_instance: np.ndarray, gt_semantic: np.ndarray, stuff: list[int], pred_instance: np.ndarray,
+                  min_points: int) -> tuple[int, int]:
+    """``(found, total)``: ground-truth objects of at least ``min_points`` points (stuff classes left
+    out) that one predicted instance matches at IoU >= 0.5."""
+    gt_inst = np.where(np.isin(gt_semantic, stuff), 0, gt_instance)
+    found = total = 0
+    for g in np.unique(gt_inst[gt_inst > 0]):
+        mask = gt_inst == g
+        if mask.sum() < min_points:
+            continue
+        total += 1
+        ids, counts = np.unique(pred_instance[mask & (pred_instance > 0)], return_counts=True)
+        if len(ids) and counts.max() / np.sum(mask | (pred_instance == ids[counts.argmax()])) >= 0.5:
+            found += 1
+    return found, total
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not TRAINED.is_dir(), reason=f"the trained model {TRAINED} is not there yet")
 def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
@@ -307,18 +334,26 @@ def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
     pred = read_scan(tmp_path / "room.icm3d.ply")
     names = [n.strip() for n in (REPO / "examples" / "classes.txt").read_text().splitlines() if n.strip()]
     stuff = [i for i, n in enumerate(names) if n in INDOOR_STUFF]
-    gt_inst = np.where(np.isin(gt.semantic, stuff), 0, gt.instance)
-    pred_inst = pred.instance
-    found = total = 0
-    for g in np.unique(gt_inst[gt_inst > 0]):
-        mask = gt_inst == g
-        if mask.sum() < 200:
-            continue
-        total += 1
-        ids, counts = np.unique(pred_inst[mask & (pred_inst > 0)], return_counts=True)
-        if len(ids) and counts.max() / np.sum(mask | (pred_inst == ids[counts.argmax()])) >= 0.5:
-            found += 1
+    found, total = objects_found(gt.instance, gt.semantic, stuff, pred.instance, 200)
     assert total > 0 and found / total >= 0.35, f"found {found} of {total} objects"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TABLETOP.is_dir(), reason=f"the trained model {TABLETOP} is not there yet")
+def test_the_tabletop_model_finds_the_objects_of_an_unseen_tabletop(tmp_path):
+    """The shipped tabletop model on a synthetic tabletop of seed 9001 (never trained on): at least
+    10 % of its objects of 100 points or more at IoU >= 0.5 (it finds 2 of 10, a weak model: its card; an
+    untrained model none). Raise the bar as the shipped model improves."""
+    from icm3d_cli.data.classes import TABLETOP_STUFF
+    from icm3d_cli.data.synthetic import generate_scan
+
+    scan = generate_scan("tabletop", 9001, 0)
+    write_scan(tmp_path / "table.ply", scan)
+    assert run("segment", tmp_path / "table.ply", "-m", "tabletop-synthetic", "-o", tmp_path / "out").exit_code == 0
+    pred = read_scan(tmp_path / "out" / "table.icm3d.ply")
+    stuff = [i for i, n in enumerate(scan.class_names) if n in TABLETOP_STUFF]
+    found, total = objects_found(scan.instance, scan.semantic, stuff, pred.instance, 100)
+    assert total > 0 and found / total >= 0.1, f"found {found} of {total} objects"
 
 
 def test_the_real_entry_point_exits_with_the_right_code_after_torch_is_loaded(tmp_path, model):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from icm3d_cli.errors import InputError, UsageError
-from icm3d_cli.pipeline.segment import SegmentOptions, check_area, segment_scan, unit_warning, voxel_thin
+from icm3d_cli.pipeline.segment import SegmentOptions, check_area, scale_hint, segment_scan, unit_warning, voxel_thin
 from icm3d_cli.scan import Scan
 from tests.pipeline.test_segment_models import box_room, model_folder, oracle_model  # noqa: F401 (fixture)
 
@@ -135,6 +135,21 @@ def test_a_square_kilometre_scan_is_refused_as_a_units_mistake(oracle):
     with pytest.raises(InputError, match="--scale"):
         check_area(xyz, oracle.blocks)
     assert "centimetres" in unit_warning(np.array([[0, 0, 0], [800.0, 600.0, 280.0]]))
+
+
+def test_a_scan_and_a_model_of_different_scales_get_a_hint():
+    table = np.array([[0.0, 0.0, 0.7], [1.6, 1.2, 1.0], [np.nan, 0.0, 0.0]])
+    room = np.array([[0.0, 0.0, 0.0], [6.0, 4.5, 2.8]])
+    small = scale_hint(table, 1.0, 0.04, "indoor-synthetic")
+    assert "1.6 x 1.2 m" in small and "-m tabletop-synthetic" in small and "4 cm" in small
+    assert scale_hint(room, 1.0, 0.04, "indoor-synthetic") is None  # a room for a room model
+    assert scale_hint(table * 1000, 1.0, 0.04, "mine", scale=0.001) is not None  # --scale counts
+    assert scale_hint(table, 1.0, 0.04, "tabletop-synthetic") is None  # it is the tabletop model
+    large = scale_hint(room * 2, 0.5, 0.005, "tabletop-synthetic")
+    assert "12.0 x 9.0 m" in large and "-m indoor-synthetic" in large and "0.5 cm" in large
+    assert scale_hint(room, 0.5, 0.005, "tabletop-synthetic") is None  # 6 m: not clearly a room's scale
+    assert scale_hint(table, 0.5, 0.005, "tabletop-synthetic") is None
+    assert scale_hint(np.full((3, 3), np.nan), 1.0, 0.04, "m") is None
 
 
 def test_the_random_network_path_is_deterministic(model_folder):

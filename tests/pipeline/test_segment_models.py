@@ -143,11 +143,12 @@ def test_missing_default_model_names_the_folder(monkeypatch, tmp_path):
 
 
 def test_shipped_models_by_name():
-    from icm3d_cli.data.classes import INDOOR_CLASSES, SCANNET20_CLASSES
+    from icm3d_cli.data.classes import INDOOR_CLASSES, SCANNET20_CLASSES, TABLETOP_CLASSES
     from icm3d_cli.pipeline.models import DEFAULT_MODEL, open_model, shipped_models_dir
 
     shipped = shipped_models_dir()
-    for name, classes in (("indoor-synthetic", INDOOR_CLASSES), ("scannet-dev", SCANNET20_CLASSES)):
+    for name, classes in (("indoor-synthetic", INDOOR_CLASSES), ("scannet-dev", SCANNET20_CLASSES),
+                          ("tabletop-synthetic", TABLETOP_CLASSES)):
         if not (shipped / name).is_dir():
             pytest.skip(f"the shipped model {name} is not there")
         model = open_model(name)

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from icm3d_cli.model.config import ModelConfig
 
 DEFAULT_MODEL = "indoor-synthetic"
+TABLETOP_MODEL = "tabletop-synthetic"  # the shipped model for small scenes (segment's scale hint names it)
 MODELS_ENV = "ICM3D_MODELS"
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from icm3d_cli.errors import InputError, UsageError
 from icm3d_cli.pipeline.merge import BlockPrediction, merge_blocks
+from icm3d_cli.pipeline.models import DEFAULT_MODEL, TABLETOP_MODEL
 from icm3d_cli.scan import InstanceInfo, Scan, Segmentation
 
 if TYPE_CHECKING:
@@ -35,6 +36,9 @@ Progress = Callable[[int, int], None]
 
 MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) is a unit mistake
 UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
+# scale hints: a room model (blocks of at least ROOM_BLOCK m) on a scan no wider than SMALL_SCAN,
+# or a smaller-block model on a scan wider than LARGE_SCAN
+ROOM_BLOCK, SMALL_SCAN, LARGE_SCAN = 1.0, 2.0, 8.0
 
 
 _INTEGER_OPTIONS = ("min_points", "scan_min_points", "batch_size", "seed")
@@ -215,6 +219,29 @@ def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
     size = " x ".join(f"{e:,.0f}" for e in extent)
     return (f"the scan spans {size} units, too large for metres: if it is in {first}; if in {second} "
             f"(outputs keep the input's coordinates)")
+
+
+def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name: str, scale: float = 1.0,
+               tabletop_model: str = TABLETOP_MODEL, room_model: str = DEFAULT_MODEL) -> str | None:
+    """A hint when the scan's horizontal extent (times ``scale``) and the model's blocks are of
+    different worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 2 m
+    across, whose objects would be a few voxels each, or a smaller-block model on a scan over 8 m
+    across; else None."""
+    mask = np.isfinite(xyz).all(axis=1)
+    if not mask.any():
+        return None
+    finite = xyz if mask.all() else xyz[mask]
+    extent = (finite[:, :2].max(axis=0).astype(np.float64) - finite[:, :2].min(axis=0)) * scale
+    widest = float(extent.max())
+    size = f"{extent[0]:.1f} x {extent[1]:.1f} m"
+    blocks = f"{block_size:g} m blocks thinned to {voxel_size * 100:g} cm"
+    if block_size >= ROOM_BLOCK and widest <= SMALL_SCAN and model_name != tabletop_model:
+        return (f"the scan is only {size} across and {model_name} cuts {blocks}, made for rooms: "
+                f"for a tabletop scene try -m {tabletop_model}")
+    if block_size < ROOM_BLOCK and widest > LARGE_SCAN and model_name != room_model:
+        return (f"the scan spans {size} and {model_name} cuts {blocks}, made for small scenes: "
+                f"for rooms try -m {room_model}")
+    return None
 
 
 def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
