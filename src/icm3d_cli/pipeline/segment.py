@@ -203,14 +203,21 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarr
     return first[order], rank[owner.reshape(-1)]
 
 
-def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
-    """A warning when the extent of finite ``xyz`` times ``scale`` (--scale; metres expected)
-    suggests millimetres or centimetres, else None."""
+def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
+    """Per-axis extent ``(3,)`` float64 of the finite rows of ``xyz`` times ``scale``; None if none is finite."""
     mask = np.isfinite(xyz).all(axis=1)
     if not mask.any():
         return None
     finite = xyz if mask.all() else xyz[mask]
-    extent = (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
+    return (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
+
+
+def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
+    """A warning when the extent of finite ``xyz`` times ``scale`` (--scale; metres expected)
+    suggests millimetres or centimetres, else None."""
+    extent = finite_extent(xyz, scale)
+    if extent is None:
+        return None
     widest = float(extent.max())
     if widest <= UNIT_EXTENT:
         return None
@@ -227,12 +234,10 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
     different worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 2 m
     across, whose objects would be a few voxels each, or a smaller-block model on a scan over 8 m
     across; else None."""
-    mask = np.isfinite(xyz).all(axis=1)
-    if not mask.any():
+    extent = finite_extent(xyz, scale)
+    if extent is None:
         return None
-    finite = xyz if mask.all() else xyz[mask]
-    extent = (finite[:, :2].max(axis=0).astype(np.float64) - finite[:, :2].min(axis=0)) * scale
-    widest = float(extent.max())
+    widest = float(extent[:2].max())
     size = f"{extent[0]:.1f} x {extent[1]:.1f} m"
     blocks = f"{block_size:g} m blocks thinned to {voxel_size * 100:g} cm"
     if block_size >= ROOM_BLOCK and widest <= SMALL_SCAN and model_name != tabletop_model:
