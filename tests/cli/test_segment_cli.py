@@ -205,7 +205,7 @@ def test_usage_errors_and_the_units_warning(tmp_path, model):
 
 
 def test_a_small_scan_with_a_room_model_names_the_tabletop_model(tmp_path, model):
-    src = scan_file(tmp_path / "t.ply")  # 2.0 x 1.5 m; the test model cuts 1 m blocks
+    src = scan_file(tmp_path / "t.ply")  # 2.0 x 1.5 m, boxes under 1.5 m; the test model cuts 1 m blocks
     small = run("segment", src, "-m", model, "-o", tmp_path / "small")
     assert small.exit_code == 0 and "for a tabletop scene try -m tabletop-synthetic" in small.stderr
     assert (tmp_path / "small" / "t.icm3d.ply").is_file()  # a hint, not a refusal

@@ -138,11 +138,13 @@ def test_a_square_kilometre_scan_is_refused_as_a_units_mistake(oracle):
 
 
 def test_a_scan_and_a_model_of_different_scales_get_a_hint():
-    table = np.array([[0.0, 0.0, 0.7], [1.6, 1.2, 1.0], [np.nan, 0.0, 0.0]])
+    table = np.array([[0.0, 0.0, 0.0], [2.6, 2.4, 1.2], [np.nan, 0.0, 0.0]])  # floor around it seen
     room = np.array([[0.0, 0.0, 0.0], [6.0, 4.5, 2.8]])
     small = scale_hint(table, 1.0, 0.04, "indoor-synthetic")
-    assert "1.6 x 1.2 m" in small and "-m tabletop-synthetic" in small and "4 cm" in small
+    assert "2.6 x 2.4 m across and 1.2 m high" in small and "-m tabletop-synthetic" in small and "4 cm" in small
     assert scale_hint(room, 1.0, 0.04, "indoor-synthetic") is None  # a room for a room model
+    bathroom = np.array([[0.0, 0.0, 0.0], [2.5, 2.0, 2.6]])
+    assert scale_hint(bathroom, 1.0, 0.04, "indoor-synthetic") is None  # small, but walls stand high
     assert scale_hint(table * 1000, 1.0, 0.04, "mine", scale=0.001) is not None  # --scale counts
     assert scale_hint(table, 1.0, 0.04, "tabletop-synthetic") is None  # it is the tabletop model
     large = scale_hint(room * 2, 0.5, 0.005, "tabletop-synthetic")

@@ -36,9 +36,10 @@ Progress = Callable[[int, int], None]
 
 MAX_WINDOWS = 4_000_000  # tiling more windows than this (a square km at 0.5 m) is a unit mistake
 UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or cm
-# scale hints: a room model (blocks of at least ROOM_BLOCK m) on a scan no wider than SMALL_SCAN,
-# or a smaller-block model on a scan wider than LARGE_SCAN
-ROOM_BLOCK, SMALL_SCAN, LARGE_SCAN = 1.0, 2.0, 8.0
+# scale hints: a room model (blocks of at least ROOM_BLOCK m) on a scan no wider than SMALL_SCAN
+# and no higher than LOW_SCAN (a room's walls stand higher), or a smaller-block model on a scan
+# wider than LARGE_SCAN
+ROOM_BLOCK, SMALL_SCAN, LOW_SCAN, LARGE_SCAN = 1.0, 3.0, 1.5, 8.0
 
 
 _INTEGER_OPTIONS = ("min_points", "scan_min_points", "batch_size", "seed")
@@ -230,18 +231,19 @@ def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
 
 def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name: str, scale: float = 1.0,
                tabletop_model: str = TABLETOP_MODEL, room_model: str = DEFAULT_MODEL) -> str | None:
-    """A hint when the scan's horizontal extent (times ``scale``) and the model's blocks are of
-    different worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 2 m
-    across, whose objects would be a few voxels each, or a smaller-block model on a scan over 8 m
-    across; else None."""
+    """A hint when the scan's extent (times ``scale``) and the model's blocks are of different
+    worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 3 m across and
+    1.5 m high (a table seen from a robot's camera, floor around it included; a room's walls stand
+    higher), whose objects would be a few voxels each, or a smaller-block model on a scan over
+    8 m across; else None."""
     extent = finite_extent(xyz, scale)
     if extent is None:
         return None
     widest = float(extent[:2].max())
     size = f"{extent[0]:.1f} x {extent[1]:.1f} m"
     blocks = f"{block_size:g} m blocks thinned to {voxel_size * 100:g} cm"
-    if block_size >= ROOM_BLOCK and widest <= SMALL_SCAN and model_name != tabletop_model:
-        return (f"the scan is only {size} across and {model_name} cuts {blocks}, made for rooms: "
+    if block_size >= ROOM_BLOCK and widest <= SMALL_SCAN and extent[2] <= LOW_SCAN and model_name != tabletop_model:
+        return (f"the scan is only {size} across and {extent[2]:.1f} m high, and {model_name} cuts {blocks}, made for rooms: "
                 f"for a tabletop scene try -m {tabletop_model}")
     if block_size < ROOM_BLOCK and widest > LARGE_SCAN and model_name != room_model:
         return (f"the scan spans {size} and {model_name} cuts {blocks}, made for small scenes: "
