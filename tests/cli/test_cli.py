@@ -36,6 +36,24 @@ def test_help_names_options_and_exit_codes(command):
     assert "--" in result.stdout  # options are listed
 
 
+def test_segment_help_lists_the_shipped_models(tmp_path, monkeypatch):
+    import icm3d_cli.pipeline.models as models
+    from icm3d_cli.pipeline.models import shipped_model_names
+
+    help_text = runner.invoke(app, ["segment", "--help"], env={"COLUMNS": "300"}).stdout  # one line per option
+    names = shipped_model_names()
+    assert names[0] == "indoor-synthetic" and {"scannet-dev", "tabletop-synthetic"} <= set(names)
+    assert f"({', '.join(names)})" in help_text
+    for name in ("b-model", "indoor-synthetic", "a-model"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text("{}")
+    (tmp_path / "no-config").mkdir()
+    monkeypatch.setattr(models, "shipped_models_dir", lambda: tmp_path)
+    assert shipped_model_names() == ["indoor-synthetic", "a-model", "b-model"]  # the default first
+    monkeypatch.setattr(models, "shipped_models_dir", lambda: tmp_path / "absent")
+    assert shipped_model_names() == []
+
+
 def test_bad_global_options_exit_2():
     assert run("--device", "gpu", "info", "x.ply").exit_code == 2
     assert run("--threads", "0", "info", "x.ply").exit_code == 2

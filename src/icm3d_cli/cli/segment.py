@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from icm3d_cli.cli.console import info, report_errors, settings, stderr, warn
+from icm3d_cli.pipeline.models import DEFAULT_MODEL, shipped_model_names
 
 if TYPE_CHECKING:
     from icm3d_cli.pipeline.segment_batch import FileResult, Job
@@ -64,7 +65,7 @@ class RichReporter:
 
 def segment(
     inputs: Annotated[list[str], typer.Argument(help="Point-cloud files, folders or globs.", show_default=False)],
-    model: Annotated[str, typer.Option("-m", "--model", help="Model folder or shipped model name.")] = "indoor-synthetic",
+    model: Annotated[str, typer.Option("-m", "--model", help=f"Model folder or shipped model name ({', '.join(shipped_model_names()) or 'none installed'}).")] = DEFAULT_MODEL,
     out_dir: Annotated[Path | None, typer.Option("-o", "--out-dir", help="Output folder (default: beside each input).")] = None,
     recursive: Annotated[bool, typer.Option("--recursive", help="Look into subfolders of folder inputs.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo files whose outputs exist.")] = False,

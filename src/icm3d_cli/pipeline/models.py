@@ -26,6 +26,13 @@ def shipped_models_dir() -> Path:
     return Path(__file__).resolve().parents[3] / "models"
 
 
+def shipped_model_names() -> list[str]:
+    """Names of the model folders in the shipped ``models/``, the default first (for help texts)."""
+    root = shipped_models_dir()
+    names = sorted(p.name for p in root.iterdir() if (p / "config.json").is_file()) if root.is_dir() else []
+    return sorted(names, key=lambda n: n != DEFAULT_MODEL)
+
+
 def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> Path:
     """A model folder: an existing path as given, else a name looked up in ``$ICM3D_MODELS``
     (``:``-separated folders) and then in the shipped ``models/``. ``option``: the command's
