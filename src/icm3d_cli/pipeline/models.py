@@ -29,8 +29,8 @@ def shipped_models_dir() -> Path:
 def shipped_model_names() -> list[str]:
     """Names of the model folders in the shipped ``models/``, the default first (for help texts)."""
     root = shipped_models_dir()
-    names = sorted(p.name for p in root.iterdir() if (p / "config.json").is_file()) if root.is_dir() else []
-    return sorted(names, key=lambda n: n != DEFAULT_MODEL)
+    names = [p.name for p in root.iterdir() if (p / "config.json").is_file()] if root.is_dir() else []
+    return sorted(names, key=lambda n: (n != DEFAULT_MODEL, n))
 
 
 def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> Path:
