@@ -17,7 +17,10 @@ For one synthetic block (a 1 m x 1 m column: floor, a wall, a few boxes) it time
   the vote-decoding path (no cube kNN, no cube score head); with ``--model``, that model's
   network (its trained weights, folded) with and without the cube kNN / score head;
 - peak memory above the set-up, per pipeline (each run in a forked child, ``ru_maxrss``);
-- minor page faults per network forward.
+- minor page faults per network forward;
+- the compute rate: the fp32 project network's matmul FLOPs per block (torch's
+  ``FlopCounterMode``) over its best time, next to what one matmul of a typical layer's shape
+  reaches on this host, so runs on different machines can be told apart by what the host gives.
 
 Like the ``icm3d`` command it first applies :func:`icm3d_cli.allocator.keep_freed_memory` (glibc
 keeps freed blocks for reuse); ``--glibc-malloc`` leaves glibc's defaults, for comparison.
@@ -98,6 +101,23 @@ def timeit(fn, repeat: int) -> tuple[float, float]:
         fn()
         times.append((time.perf_counter() - t) * 1000.0)
     return statistics.median(times), min(times)
+
+
+def network_gflop(net, feats, nb) -> float:
+    """Matmul FLOPs of one forward (torch's ``FlopCounterMode``: the linear layers), in GFLOP."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        infer(net, feats, nb)
+    return counter.get_total_flops() / 1e9
+
+
+def matmul_gflops(rows: int, inner: int, cols: int, repeat: int) -> float:
+    """GFLOP/s of one ``(rows, inner) @ (inner, cols)`` fp32 matmul at its best time."""
+    a, b = torch.randn(rows, inner), torch.randn(inner, cols)
+    _, best = timeit(lambda: a @ b, repeat)
+    return 2.0 * rows * inner * cols / (best / 1000.0) / 1e9
 
 
 def load() -> str:
@@ -317,6 +337,11 @@ def main() -> None:
     print(f"{'naive pure torch (cdist/topk + textbook net)'.ljust(width)}{nb_naive[0] + naive_net[0]:11.2f}{nb_naive[1] + naive_net[1]:9.2f}")
     print(f"{'decode, oracle-like (target <= 20 ms)'.ljust(width)}{dec[0]:11.2f}{dec[1]:9.2f}")
     print(f"\nminor page faults per fp32 project forward: batch 1 {faults[1]:.0f}, batch 2 {faults[2]:.0f}")
+    gflop = network_gflop(nets["fp32"]["project"], feats, nb)
+    rate = gflop / (totals["fp32"]["project"][1] / 1000.0)
+    host = matmul_gflops(4096, 128, 128, max(r, 20))
+    print(f"compute rate: network project fp32 {gflop:.2f} GFLOP of matmuls per block, {rate:.0f} GFLOP/s at its min; "
+          f"one 4096x128 @ 128x128 matmul on this host {host:.0f} GFLOP/s (the network at {100 * rate / host:.0f} % of it)")
 
     if not args.no_memory:
         print(f"\n{'peak memory above set-up, fresh process per row'.ljust(width)}{'MiB':>11}")
