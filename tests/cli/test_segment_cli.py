@@ -336,6 +336,10 @@ def test_the_trained_model_finds_the_objects_of_the_example_room(tmp_path):
     stuff = [i for i, n in enumerate(names) if n in INDOOR_STUFF]
     found, total = objects_found(gt.instance, gt.semantic, stuff, pred.instance, 200)
     assert total > 0 and found / total >= 0.35, f"found {found} of {total} objects"
+    summary = json.loads((tmp_path / "room.icm3d.json").read_text())
+    for info in summary["instances"]:  # the summary names the class its points carry most
+        counts = np.bincount(pred.semantic[pred.instance == info["id"]], minlength=len(summary["classes"]))
+        assert info["class_id"] == int(counts.argmax()), info
 
 
 @pytest.mark.slow

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from icm3d_cli.errors import InputError, UsageError
-from icm3d_cli.pipeline.segment import SegmentOptions, check_area, scale_hint, segment_scan, unit_warning, voxel_thin
-from icm3d_cli.scan import Scan
+from icm3d_cli.pipeline.segment import (SegmentOptions, check_area, counted_instances, scale_hint, segment_scan, unit_warning,
+                                        voxel_thin)
+from icm3d_cli.scan import InstanceInfo, Scan
 from tests.pipeline.test_segment_models import box_room, model_folder, oracle_model  # noqa: F401 (fixture)
 
 
@@ -164,6 +165,18 @@ def test_the_random_network_path_is_deterministic(model_folder):
     assert (a.instance == b.instance).all() and (a.score == b.score).all() and (a.semantic == b.semantic).all()
     assert (a.instance > 0).all()  # the candidate-happy test model labels every point
     assert set(np.unique(a.semantic)) <= set(range(model.config.num_classes))
+    for info in a.instances:  # each instance's class is the most frequent class of its points
+        counts = np.bincount(a.semantic[a.instance == info.id], minlength=model.config.num_classes)
+        assert info.class_id == int(counts.argmax()) and info.num_points == counts.sum()
+
+
+def test_the_instance_table_names_the_most_frequent_class_of_each_instance():
+    merged = [InstanceInfo(1, 3, 0.9, 0), InstanceInfo(2, 3, 0.8, 0), InstanceInfo(3, 4, 0.7, 0)]
+    instance = np.array([0, 1, 1, 1, 2, 2, 3, 3, 0], np.int32)
+    semantic = np.array([1, 5, 5, 3, 2, 6, -1, -1, 0], np.int32)
+    table = counted_instances(merged, instance, semantic, num_classes=8)
+    assert [(i.id, i.class_id, i.num_points) for i in table] == [(1, 5, 3), (2, 2, 2), (3, 4, 2)]  # tie: the lower
+    assert [i.score for i in table] == [0.9, 0.8, 0.7]  # the merge's own class stays only without any class
 
 
 def test_options_are_checked_and_resolved(model_folder):

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import numbers
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from icm3d_cli.errors import InputError, UsageError
+from icm3d_cli.metrics.overlap import majority_label
 from icm3d_cli.pipeline.merge import BlockPrediction, merge_blocks
 from icm3d_cli.pipeline.models import DEFAULT_MODEL, TABLETOP_MODEL
 from icm3d_cli.scan import InstanceInfo, Scan, Segmentation
@@ -335,7 +336,19 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     instance[finite] = merged.instance[owner]
     semantic[finite] = merged.semantic[owner]
     score[finite] = merged.score[owner]
-    counts = np.bincount(instance, minlength=len(merged.instances) + 1)
-    infos = [InstanceInfo(i.id, i.class_id, i.score, int(counts[i.id])) for i in merged.instances]
+    infos = counted_instances(merged.instances, instance, semantic, model.config.num_classes)
     timings["merge"] += time.perf_counter() - t0
     return Segmentation(instance, semantic, score, infos), timings
+
+
+def counted_instances(merged: Sequence[InstanceInfo], instance: np.ndarray, semantic: np.ndarray,
+                   num_classes: int) -> list[InstanceInfo]:
+    """The scan's instances with their points counted and, as DESIGN.md has it, each one's class
+    the most frequent class among its points (ties: the lower), so the summary names the class that
+    the labelled cloud, its exports and ``evaluate`` give it. Merging's own class (that of the block
+    instances, on the thinned scan) can differ from it where the points' summed class votes do;
+    it stays only for an instance none of whose points has a class."""
+    counts = np.bincount(instance, minlength=len(merged) + 1)
+    majority = majority_label(instance.astype(np.int64), semantic.astype(np.int64), len(merged) + 1, num_classes)
+    return [InstanceInfo(i.id, int(majority[i.id]) if majority[i.id] >= 0 else i.class_id, i.score, int(counts[i.id]))
+            for i in merged]
