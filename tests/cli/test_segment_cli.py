@@ -264,6 +264,25 @@ def test_outputs_of_another_input_with_the_same_name_are_not_taken_as_done(tmp_p
     assert run("segment", first, "-m", model, "-o", tmp_path / "out").exit_code == 0  # its own: skipped
 
 @pytest.mark.slow
+def test_an_export_run_from_another_folder_never_replaces_the_segmented_scan(tmp_path, model, monkeypatch):
+    """segment records the scan's absolute path (``input_path``) beside the path it was given, so
+    an export run from another folder still knows the scan it must not replace (``--to npz`` of
+    ``room.npz`` would be named like it), even with --overwrite."""
+    scans = tmp_path / "site"
+    scans.mkdir()
+    scan_file(scans / "room.npz")
+    before = (scans / "room.npz").read_bytes()
+    monkeypatch.chdir(tmp_path)
+    assert run("segment", "site/room.npz", "-m", model, "-o", "labelled").exit_code == 0
+    doc = json.loads((tmp_path / "labelled" / "room.icm3d.json").read_text())
+    assert doc["input"] == "site/room.npz" and doc["input_path"] == str((scans / "room.npz").resolve())
+    monkeypatch.chdir(scans)
+    refused = run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", ".", "--overwrite")
+    assert refused.exit_code == 2 and "segmented from" in refused.stderr
+    assert (scans / "room.npz").read_bytes() == before
+    assert run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", "exported").exit_code == 0
+
+
 def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
     """Ctrl-C signals the whole process group: the file workers ignore it and finish the files
     they hold, the command exits 130 without warnings, no worker outlives it (an orphan would

@@ -22,8 +22,8 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   input's classification as ``input_classification``).
 
 No export replaces the file it reads, nor the scan that file was segmented from (the summary's
-``input``: ``X.las`` segmented beside itself would otherwise be replaced by its ``--to las``
-export), not even with ``--overwrite``.
+``input_path`` and ``input``: ``X.las`` segmented beside itself would otherwise be replaced by
+its ``--to las`` export), not even with ``--overwrite``, wherever the export runs from.
 - ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them.
 - ``csv``: a header line and one comma-separated row per point, every field.
 - ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
@@ -142,15 +142,18 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     if names is None:
         top = int(semantic.max(initial=-1))
         names = [f"class_{k}" for k in range(top + 1)]
-    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), source_files(path, doc.get("input")),
-                    names_known=known)
+    protected = source_files(path, doc.get("input"), doc.get("input_path"))
+    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), protected, names_known=known)
 
 
-def source_files(labelled: Path, recorded: object) -> tuple[Path, ...]:
+def source_files(labelled: Path, recorded: object, recorded_path: object = None) -> tuple[Path, ...]:
     """The labelled file, then where the scan it was segmented from may lie: the summary's
-    ``input`` as recorded (relative to the working directory, as segment was given it) and by
-    name beside the labelled file."""
+    ``input_path`` (absolute, as segment resolved it), its ``input`` (as segment was given it:
+    relative to the working directory segment ran in, which summaries before ``input_path``
+    leave unknown, so tried from here) and that name beside the labelled file."""
     out = [labelled.resolve()]
+    if isinstance(recorded_path, str) and recorded_path:
+        out.append(Path(recorded_path).resolve())
     if isinstance(recorded, str) and recorded:
         given = Path(recorded)
         out += [given.resolve(), (labelled.parent / given.name).resolve()]

@@ -69,6 +69,7 @@ def scan_summary(
         "icm3d_summary_version": SUMMARY_VERSION,
         "input": str(scan.source) if scan.source else None,
         "input_name": Path(scan.source).name if scan.source else None,
+        "input_path": str(Path(scan.source).resolve()) if scan.source else None,
         "num_points": scan.num_points,
         "num_non_finite": int((~scan.finite_mask()).sum()),
         "num_labelled_points": labelled,
