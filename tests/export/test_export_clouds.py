@@ -65,6 +65,7 @@ def test_scannet_submission_layout(labelled, tmp_path):
     assert result.exit_code == 0
     lines = (tmp_path / "sub" / "room.txt").read_text().splitlines()
     assert len(lines) == 2  # the ceiling has no ScanNet id and is left out, and the user is told so
+    assert [line.split()[0] for line in lines] == ["pred_mask/room_1.txt", "pred_mask/room_2.txt"]
     assert "1 of 3 instances left out" in result.stderr and "(ceiling 1)" in result.stderr
     assert "(2 instances)" in result.stderr
     ids = {}
@@ -81,6 +82,32 @@ def test_scannet_submission_layout(labelled, tmp_path):
     assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub2", "--label-map", label_map).exit_code == 0
     labels = sorted(int(line.split()[1]) for line in (tmp_path / "sub2" / "room.txt").read_text().splitlines())
     assert labels == [77, 99]
+
+
+def test_scannet_files_are_named_for_the_benchmark_script_and_score_only_its_classes(labelled, tmp_path):
+    """A ScanNet scan's files take its scene id (the script pairs them with ground truth by name),
+    other names lose their whitespace (the script splits lines on it), masks are named by instance
+    id, and wall / floor instances, which the benchmark does not score, are left out like the ceiling."""
+    path, scan, seg = labelled
+    semantic = seg.semantic.copy()
+    semantic[seg.instance == 2] = INDOOR_CLASSES.index("wall")  # the desk becomes a wall instance
+    for stem in ("scene0011_00_vh_clean_2", "my room"):
+        write_scan(tmp_path / f"{stem}.icm3d.ply", scan, Segmentation(seg.instance, semantic, seg.score))
+        (tmp_path / f"{stem}.icm3d.json").write_text(json.dumps({"classes": list(INDOOR_CLASSES)}))
+    result = run("export", tmp_path / "scene0011_00_vh_clean_2.icm3d.ply", tmp_path / "my room.icm3d.ply",
+                 "--to", "scannet", "-o", tmp_path / "sub")
+    assert result.exit_code == 0, result.stderr
+    assert "2 of 3 instances left out" in result.stderr and "(ceiling 1, wall 1)" in result.stderr
+    for name in ("scene0011_00", "my_room"):
+        lines = (tmp_path / "sub" / f"{name}.txt").read_text().splitlines()
+        assert lines == [f"pred_mask/{name}_1.txt 5 0.900000"]  # the chair, instance 1
+        mask = np.loadtxt(tmp_path / "sub" / "pred_mask" / f"{name}_1.txt", dtype=np.int64)
+        assert (mask == (seg.instance == 1)).all()
+    label_map = tmp_path / "map.txt"
+    label_map.write_text("chair 5\nwall 1\n")
+    mapped = run("export", tmp_path / "my room.icm3d.ply", "--to", "scannet", "-o", tmp_path / "sub2", "--label-map", label_map)
+    assert mapped.exit_code == 0 and "does not score: 1 (it scores 3 4 5" in mapped.stderr
+    assert len((tmp_path / "sub2" / "my_room.txt").read_text().splitlines()) == 2  # asked for: written
 
 
 def test_scannet_without_class_names_asks_for_them(labelled, tmp_path):

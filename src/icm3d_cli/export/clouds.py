@@ -5,11 +5,15 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 
 - ``instances``: ``X.instances/<k>.ply`` (each instance's points, every field kept) and
   ``X.instances/index.json`` (id, file, class, score, point count per instance).
-- ``scannet``: the ScanNet benchmark submission layout, ``X.txt`` with one line
-  ``pred_mask/X_<k>.txt <label-id> <score>`` per instance and ``pred_mask/X_<k>.txt`` with one
-  ``0``/``1`` line per point. Label ids are NYU40 ids: by class name through ScanNet-20 (and the
-  synthetic indoor classes through their ScanNet-20 mapping), or ``--label-map``; instances of
-  classes without an id (e.g. ceiling) are left out.
+- ``scannet``: the ScanNet benchmark submission layout, ``S.txt`` with one line
+  ``pred_mask/S_<id>.txt <label-id> <score>`` per instance (``<id>`` its instance id) and
+  ``pred_mask/S_<id>.txt`` with one ``0``/``1`` line per point. ``S`` is the scene id where ``X``
+  is a ScanNet scan's name (``scene0011_00_vh_clean_2`` -> ``scene0011_00``: the benchmark script
+  pairs each file with the ground truth of that name), else ``X`` with whitespace as ``_`` (the
+  script splits lines on it). Label ids are NYU40 ids of ScanNet's 18 benchmark classes: by
+  class name (and the synthetic indoor classes through their ScanNet-20 mapping), or
+  ``--label-map``; instances of other classes (ceiling, and wall and floor, which the benchmark
+  does not score) are left out, and label-map ids the benchmark does not score are warned of.
 - ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
   per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
   ``--label-map``); points of no instance appear only in ``X.txt``.
@@ -195,11 +199,32 @@ def _lookup(label_map: Mapping[str, str], k: int, name: str) -> str | None:
     return None
 
 
-def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None, names_known: bool = True) -> dict[int, int]:
-    """Class index -> ScanNet (NYU40) label id, for the classes that have one."""
-    from icm3d_cli.data.classes import INDOOR_TO_SCANNET20, SCANNET20_CLASSES, SCANNET20_NYU40_IDS
+SCANNET_SCENE = re.compile(r"(scene\d{4}_\d{2})(?:_vh_clean(?:_2)?)?")
+
+
+def scannet_name(name: str) -> str:
+    """The base name of a scan's ScanNet submission files: a ScanNet scan's scene id (the name of
+    its ground-truth file, which the benchmark script pairs predictions with), else the name with
+    whitespace as ``_`` (the script splits each line on whitespace)."""
+    scene = SCANNET_SCENE.fullmatch(name)
+    return scene.group(1) if scene else re.sub(r"\s+", "_", name)
+
+
+def scannet_benchmark_ids() -> frozenset[int]:
+    """The NYU40 ids ScanNet's instance benchmark scores (its VALID_CLASS_IDS: 18 classes)."""
+    from icm3d_cli.data.classes import SCANNET20_CLASSES, SCANNET20_NYU40_IDS, SCANNET_INSTANCE_CLASSES
 
     nyu = dict(zip(SCANNET20_CLASSES, SCANNET20_NYU40_IDS))
+    return frozenset(nyu[name] for name in SCANNET_INSTANCE_CLASSES)
+
+
+def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None, names_known: bool = True) -> dict[int, int]:
+    """Class index -> ScanNet (NYU40) label id: for the classes of ScanNet's 18 benchmark classes,
+    or every class ``label_map`` names."""
+    from icm3d_cli.data.classes import INDOOR_TO_SCANNET20, SCANNET20_CLASSES, SCANNET20_NYU40_IDS
+
+    scored = scannet_benchmark_ids()
+    nyu = {name: i for name, i in zip(SCANNET20_CLASSES, SCANNET20_NYU40_IDS) if i in scored}
     out: dict[int, int] = {}
     for k, name in enumerate(class_names):
         if label_map is not None:
@@ -210,6 +235,10 @@ def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None,
         target = INDOOR_TO_SCANNET20.get(name, name) if name not in nyu else name
         if target in nyu:
             out[k] = nyu[target]
+    unscored = sorted({i for i in out.values() if i not in scored})
+    if unscored:
+        log.warning("--label-map gives ids that ScanNet's instance benchmark does not score: %s (it scores %s "
+                    "and skips the rest)", ", ".join(map(str, unscored)), " ".join(map(str, sorted(scored))))
     if not out:
         if not names_known and label_map is None:
             raise UsageError("the class names are unknown (no X.icm3d.json beside the input, none in the file); "
@@ -292,28 +321,28 @@ def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mappin
     """ScanNet's submission layout; instances whose class has no ScanNet id are left out (with a
     warning naming those classes: the benchmark scores only its own classes)."""
     ids = scannet_ids(cloud.class_names, label_map, cloud.names_known)
-    main = out / f"{cloud.name}.txt"
+    name = scannet_name(cloud.name)
+    main = out / f"{name}.txt"
     cloud.check_target(main, overwrite)
     lines = []
     left_out: dict[str, int] = {}
-    k = 0
     for inst in cloud.instance_ids().tolist():
         mask = cloud.instance == inst
         cls = cloud.instance_class(mask)
         if cls not in ids:
-            name = cloud.class_name(cls) if cls >= 0 else "no class"
-            left_out[name] = left_out.get(name, 0) + 1
+            what = cloud.class_name(cls) if cls >= 0 else "no class"
+            left_out[what] = left_out.get(what, 0) + 1
             continue
-        mask_name = f"pred_mask/{cloud.name}_{k}.txt"
+        mask_name = f"pred_mask/{name}_{inst}.txt"
         write_bytes_atomic(out / mask_name, ("\n".join(mask.astype(np.uint8).astype(str).tolist()) + "\n").encode(), overwrite=True)
         lines.append(f"{mask_name} {ids[cls]} {float(cloud.score[mask].mean()):.6f}")
-        k += 1
     write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
     if left_out:
-        detail = ", ".join(f"{name} {n}" for name, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
-        log.warning("%s: %d of %d instances left out, their class has no ScanNet label id (%s); give them ids with "
-                    "--label-map", cloud.scan.source or cloud.name, sum(left_out.values()), k + sum(left_out.values()), detail)
-    return Exported(main, k)
+        detail = ", ".join(f"{what} {n}" for what, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
+        log.warning("%s: %d of %d instances left out, their class is none of ScanNet's 18 benchmark classes (%s); "
+                    "give them ids with --label-map", cloud.scan.source or cloud.name, sum(left_out.values()),
+                    len(lines) + sum(left_out.values()), detail)
+    return Exported(main, len(lines))
 
 
 def _xyz_rgb_text(scan: Scan, mask: np.ndarray) -> bytes:
