@@ -170,6 +170,9 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     header = laspy.LasHeader(point_format=3, version="1.4")
     header.offsets, header.scales = [500000.0, 5000000.0, 0.0], [0.001] * 3
     header.add_extra_dims([laspy.ExtraBytesParams(name="reflect", type=np.float32)])
+    wkt = 'PROJCS["WGS 84 / UTM zone 32N",GEOGCS["WGS 84"],UNIT["metre",1],AUTHORITY["EPSG","32632"]]'
+    header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(wkt))
+    header.global_encoding.wkt = True
     src = laspy.LasData(header)
     src.x, src.y, src.z = (rng.random((n, 3)) * [5, 4, 2] + [500123.4, 5000456.7, 300.0]).T
     src.intensity = np.arange(n, dtype=np.uint16)
@@ -193,10 +196,37 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     assert run("export", tmp_path / "site.icm3d.ply", "--to", "las", "-o", tmp_path / "out").exit_code == 0
     las = laspy.read(str(tmp_path / "out" / "site.las"))
     assert np.abs(np.asarray(las.x) - np.asarray(src.x)).max() < 1e-6
+    # the source's grid and coordinate system: the same integers, the same WKT
+    assert list(las.header.scales) == [0.001] * 3 and list(las.header.offsets) == [500000.0, 5000000.0, 0.0]
+    assert np.array_equal(np.asarray(las.X), np.asarray(laspy.read(str(scan_path)).X))
+    crs = [v for v in las.header.vlrs if isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr)]
+    assert len(crs) == 1 and crs[0].string.rstrip("\0") == wkt and las.header.global_encoding.wkt
     for name in ("intensity", "gps_time", "return_number", "reflect"):
         assert np.array_equal(np.asarray(las[name]), np.asarray(src[name])), name
     assert np.array_equal(np.asarray(las.input_classification), np.asarray(src.classification))
     assert np.array_equal(np.asarray(las.instance), instance)
+
+def test_las_of_a_large_millimetre_site_takes_a_coarser_grid(tmp_path):
+    """A 300 m site in millimetres (no LAS source) does not fit 0.1 mm in 32-bit integers: the
+    export takes the finest power of ten that fits, and the coordinates round-trip at it."""
+    laspy = pytest.importorskip("laspy")
+    rng = np.random.default_rng(5)
+    xyz = rng.random((400, 3)) * [300000.0, 20000.0, 5000.0]
+    instance = (np.arange(400) // 100).astype(np.int32)
+    write_scan(tmp_path / "hall.icm3d.ply", Scan(xyz=xyz),
+               Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(400, 0.5, np.float32)))
+    result = run("export", tmp_path / "hall.icm3d.ply", "--to", "las", "-o", tmp_path / "out", "--classes", _classes(tmp_path))
+    assert result.exit_code == 0, result.stderr
+    las = laspy.read(str(tmp_path / "out" / "hall.las"))
+    assert list(las.header.scales) == pytest.approx([1e-3, 1e-4, 1e-4])
+    assert np.abs(np.c_[las.x, las.y, las.z] - xyz).max() <= 5e-4 + 1e-9
+
+
+def _classes(folder: Path) -> Path:
+    path = folder / "classes.txt"
+    path.write_text("\n".join(INDOOR_CLASSES) + "\n")
+    return path
+
 
 def test_pcd_npz_csv_and_colored_ply_read_back(labelled, tmp_path):
     import open3d as o3d

@@ -17,7 +17,10 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 - ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
   per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
   ``--label-map``); points of no instance appear only in ``X.txt``.
-- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb), coordinates at 0.1 mm. Classification from
+- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb). A scan segmented from a LAS/LAZ file that is
+  still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
+  keys); otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
+  the cloud's extent. Classification from
   the semantic class: ``--label-map`` (name or index -> code), else the documented default
   64 + class index (the user-definable range), 1 (unclassified) for -1. Extra-bytes dimensions
   ``instance`` (int32), ``semantic`` (int32) and ``score`` (float32) hold the labels. The
@@ -383,15 +386,25 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     codes = las_codes(cloud.class_names, label_map)
     header = laspy.LasHeader(point_format=7, version="1.4")
     xyz = scan.xyz.astype(np.float64)
-    header.offsets = np.floor(xyz.min(axis=0))
-    header.scales = np.array([1e-4, 1e-4, 1e-4])
+    source = source_las_header(cloud)
+    if source is not None:  # the scan came from this LAS file: its grid and coordinate system
+        header.offsets, header.scales = np.asarray(source.offsets), np.asarray(source.scales)
+        crs = [v for v in list(source.vlrs) + list(getattr(source, "evlrs", None) or []) if type(v).__name__ in LAS_CRS_RECORDS]
+        header.vlrs.extend(crs)
+        header.global_encoding.wkt = any(type(v).__name__ == "WktCoordinateSystemVlr" for v in crs)
+    else:
+        header.offsets, header.scales = np.floor(xyz.min(axis=0)), las_scales(xyz)
     standard, extra = las_fields(cloud, header.point_format)
     header.add_extra_dims([laspy.ExtraBytesParams(name="instance", type=np.int32, description="icm3d instance id"),
                            laspy.ExtraBytesParams(name="semantic", type=np.int32, description="icm3d class index"),
                            laspy.ExtraBytesParams(name="score", type=np.float32, description="icm3d instance score")]
                           + [laspy.ExtraBytesParams(name=name, type=values.dtype) for name, values in extra.items()])
     las = laspy.LasData(header)
-    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    try:
+        las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    except OverflowError:
+        raise InputError("its coordinates do not fit the LAS grid of its source scan "
+                         f"(scales {list(header.scales)}, offsets {list(header.offsets)})", scan.source) from None
     for name, values in {**standard, **extra}.items():
         las[name] = values
     if scan.rgb is not None:
@@ -405,6 +418,41 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     with atomic_path(path, overwrite) as tmp:
         las.write(str(tmp))
     return path
+
+
+LAS_CRS_RECORDS = ("WktCoordinateSystemVlr", "GeoKeyDirectoryVlr", "GeoDoubleParamsVlr", "GeoAsciiParamsVlr")
+LAS_FINEST_SCALE = 1e-4
+LAS_INT_SPAN = 2**31 - 2
+
+
+def las_scales(xyz: np.ndarray) -> np.ndarray:
+    """Per-axis LAS scales: 0.1 mm, or the finest power of ten at which the axis's extent (from
+    an offset at its floored minimum) fits LAS's 32-bit integers (a 300 m site in millimetres
+    needs 1e-3)."""
+    span = np.ceil(xyz.max(axis=0)) - np.floor(xyz.min(axis=0)) if len(xyz) else np.zeros(3)
+    scales = np.full(3, LAS_FINEST_SCALE)
+    for axis in range(3):
+        while span[axis] / scales[axis] > LAS_INT_SPAN:
+            scales[axis] *= 10.0
+    return scales
+
+
+def source_las_header(cloud: Labelled):
+    """The header of the LAS/LAZ scan ``cloud`` was segmented from (its summary's input), if that
+    file is still there and holds as many points; else None."""
+    import laspy
+
+    for path in cloud.protected[1:]:
+        if path.suffix.lower() not in (".las", ".laz") or not path.is_file():
+            continue
+        try:
+            with laspy.open(str(path)) as reader:
+                header = reader.header
+        except Exception:  # noqa: BLE001 (laspy raises many types; an unreadable source is no source)
+            continue
+        if header.point_count == cloud.scan.num_points:
+            return header
+    return None
 
 
 LAS_OWN = {"x", "y", "z", "red", "green", "blue", "instance", "semantic", "score"}
