@@ -131,7 +131,11 @@ def test_s3dis_annotations(labelled, tmp_path):
     assert run("export", path, "--to", "s3dis", "-o", tmp_path).exit_code == 0
     room = tmp_path / "room"
     names = sorted(p.name for p in (room / "Annotations").iterdir())
-    assert names == ["ceiling_1.txt", "chair_1.txt", "table_1.txt"]  # desk is S3DIS "table"
+    # desk is S3DIS "table"; the points of no instance (and no class) are clutter, as S3DIS has them
+    assert names == ["ceiling_1.txt", "chair_1.txt", "clutter_1.txt", "table_1.txt"]
+    rows = np.concatenate([np.loadtxt(room / "Annotations" / name) for name in names])
+    assert len(rows) == scan.num_points  # every point in one annotation: loaders rebuild the room from them
+    assert np.loadtxt(room / "Annotations" / "clutter_1.txt").shape == ((seg.instance == 0).sum(), 6)
     chair = np.loadtxt(room / "Annotations" / "chair_1.txt")
     assert chair.shape == ((seg.instance == 1).sum(), 6)
     assert np.allclose(chair[:, :3], scan.xyz[seg.instance == 1], atol=1e-6)
@@ -243,6 +247,7 @@ def test_pcd_npz_csv_and_colored_ply_read_back(labelled, tmp_path):
     assert np.array_equal(pcd.point.instance.numpy().ravel(), seg.instance)
     npz = np.load(tmp_path / "o" / "room.npz")
     assert np.array_equal(npz["instance"], seg.instance) and np.array_equal(npz["semantic"], seg.semantic)
+    assert npz["class_names"].tolist() == list(INDOOR_CLASSES)  # from the summary: the file evaluates alone
     assert np.array_equal(npz["xyz"], scan.xyz) if "xyz" in npz else np.array_equal(npz["x"], scan.xyz[:, 0])
     header = (tmp_path / "o" / "room.csv").read_text().splitlines()[0].split(",")
     table = np.loadtxt(tmp_path / "o" / "room.csv", delimiter=",", skiprows=1)

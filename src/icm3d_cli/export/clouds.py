@@ -16,7 +16,9 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   does not score) are left out, and label-map ids the benchmark does not score are warned of.
 - ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
   per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
-  ``--label-map``); points of no instance appear only in ``X.txt``.
+  ``--label-map``); as in S3DIS, where loaders rebuild a room from its annotations, every point
+  lies in one: the points of no instance in one file per predicted class after the instances
+  (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``.
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb). A scan segmented from a LAS/LAZ file that is
   still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
   keys); otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
@@ -362,9 +364,11 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
     cloud.check_target(main, overwrite)
     counter: dict[str, int] = {}
     finite = cloud.scan.finite_mask()
-    for inst in cloud.instance_ids().tolist():
-        mask = (cloud.instance == inst) & finite
-        cls = cloud.instance_class(mask)
+    parts = [(cloud.instance_class(mask), mask) for mask in
+             ((cloud.instance == inst) & finite for inst in cloud.instance_ids().tolist())]
+    rest = (cloud.instance <= 0) & finite  # in S3DIS every point lies in an annotation: these by class
+    parts += [(int(cls), rest & (cloud.semantic == cls)) for cls in np.unique(cloud.semantic[rest])]
+    for cls, mask in parts:
         name = names.get(cls, "clutter") if cls >= 0 else "clutter"
         counter[name] = counter.get(name, 0) + 1
         write_bytes_atomic(room / "Annotations" / f"{name}_{counter[name]}.txt", _xyz_rgb_text(cloud.scan, mask), overwrite=True)
@@ -513,6 +517,8 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
     from icm3d_cli.io import write_scan
 
     scan = _plain(cloud)
+    if cloud.names_known:  # NPZ stores them (``class_names``), so the file evaluates on its own
+        scan.class_names = list(cloud.class_names)
     seg = _segmentation(cloud)
     if fmt == "colored-ply":
         from icm3d_cli.pipeline.segment_batch import coloured_scan
