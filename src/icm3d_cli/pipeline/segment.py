@@ -342,7 +342,7 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
 
 
 def counted_instances(merged: Sequence[InstanceInfo], instance: np.ndarray, semantic: np.ndarray,
-                   num_classes: int) -> list[InstanceInfo]:
+                      num_classes: int) -> list[InstanceInfo]:
     """The scan's instances with their points counted and, as DESIGN.md has it, each one's class
     the most frequent class among its points (ties: the lower), so the summary names the class that
     the labelled cloud, its exports and ``evaluate`` give it. Merging's own class (that of the block
