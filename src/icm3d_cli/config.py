@@ -153,11 +153,42 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 # --- TOML ---------------------------------------------------------------------------------------
 
 
+def shipped_configs_dir() -> Path:
+    """``configs/`` of this checkout (src layout: two levels above this module)."""
+    return Path(__file__).resolve().parents[2] / "configs"
+
+
+def config_path(given: Path) -> Path:
+    """The file ``-c`` names: a path as given, else one of the shipped configs, by name
+    (``tiny-test``, ``tiny-test.toml``) or by its path in the checkout (``configs/tiny-test.toml``),
+    so the documented commands work from any folder."""
+    given = Path(given).expanduser()
+    if given.is_file() or given.is_absolute():
+        return given
+    shipped = shipped_configs_dir()
+    parts = given.parts[1:] if given.parts[:1] == ("configs",) else given.parts
+    if len(parts) == 1:
+        name = parts[0] if parts[0].endswith(".toml") else parts[0] + ".toml"
+        if (shipped / name).is_file():
+            return shipped / name
+    return given
+
+
+def shipped_config_names() -> list[str]:
+    root = shipped_configs_dir()
+    return sorted(p.stem for p in root.glob("*.toml")) if root.is_dir() else []
+
+
 def load_toml(path: Path) -> dict[str, Any]:
+    path = config_path(path)
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise UsageError(f"no such config file {path}") from None
+        names = shipped_config_names()
+        hint = f" (shipped configs, by name: {', '.join(names)})" if names else ""
+        raise UsageError(f"no such config file {path}{hint}") from None
+    except IsADirectoryError:
+        raise UsageError(f"config {path} is a folder, not a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise UsageError(f"{path}: invalid TOML ({e})") from None
 

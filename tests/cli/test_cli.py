@@ -177,6 +177,22 @@ def test_convert_writes_named_label_fields_as_labels(tmp_path, source_name, fiel
     assert back.field_sources["instance"] == "instance" and back.extra == {}
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_convert_scale_rescales_the_coordinates_only(tmp_path, dtype):
+    scan = make_scan(n=30, dtype=dtype)
+    scan.xyz *= 1000.0  # millimetres
+    source = write_scan(tmp_path / "mm.ply", scan)
+    result = run("convert", "--scale", "0.001", str(source), str(tmp_path / "m.ply"))
+    assert result.exit_code == 0, result.stderr
+    back = read_scan(tmp_path / "m.ply")
+    assert back.xyz.dtype == dtype
+    np.testing.assert_allclose(back.xyz, scan.xyz * 0.001, rtol=1e-6)
+    np.testing.assert_array_equal(back.instance, scan.instance)
+    np.testing.assert_array_equal(back.rgb, scan.rgb)
+    bad = run("convert", "--scale", "0", str(source), str(tmp_path / "z.ply"))
+    assert bad.exit_code == 2 and "--scale" in bad.stderr and not (tmp_path / "z.ply").exists()
+
+
 def test_convert_refuses_to_overwrite(tmp_path):
     source = write_scan(tmp_path / "a.ply", make_scan(n=5))
     (tmp_path / "b.ply").write_bytes(b"keep me")

@@ -172,6 +172,22 @@ def test_folder_with_classes_txt(tmp_path):
     np.testing.assert_array_equal(scan.instance, np.arange(30) % 5)
 
 
+def test_folder_leaves_out_segment_outputs_and_says_so(tmp_path, caplog):
+    """``X.icm3d.ply`` beside ``X.ply`` (segment's default place) holds predictions: training on
+    them as ground truth would teach the model its own mistakes and leak held-out rooms."""
+    from icm3d_cli.io import write_scan
+
+    (tmp_path / "classes.txt").write_text("wall\nchair\ntable\n")
+    write_scan(tmp_path / "a.ply", _labelled(20, None))
+    write_scan(tmp_path / "a.icm3d.ply", _labelled(20, None, 1))
+    (tmp_path / "room").mkdir()
+    write_scan(tmp_path / "room" / "b.icm3d.ply", _labelled(20, None, 2))
+    with caplog.at_level("WARNING"):
+        ds = open_dataset(f"folder:{tmp_path}")
+    assert [s.name for s in ds.scenes] == ["a"]
+    assert "2 icm3d output file(s) skipped" in caplog.text and "-o OUT_DIR" in caplog.text
+
+
 def test_folder_class_names_from_files_and_bad_labels(tmp_path):
     from icm3d_cli.io import write_scan
 

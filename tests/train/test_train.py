@@ -134,6 +134,20 @@ def test_config_errors_name_the_key(tmp_path, setting, message):
     assert not (tmp_path / "r").exists()
 
 
+def test_a_shipped_config_is_found_by_name_or_by_its_checkout_path_from_any_folder(tmp_path, monkeypatch):
+    from icm3d_cli.config import config_path
+
+    monkeypatch.chdir(tmp_path)
+    for given in ("tiny-test", "tiny-test.toml", "configs/tiny-test.toml"):
+        assert config_path(Path(given)) == TINY
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "tiny-test.toml").write_text("[optim]\nsteps = 7\n")  # a file of one's own wins
+    assert config_path(Path("configs/tiny-test.toml")) == Path("configs/tiny-test.toml")
+    assert resolve_config(Path("configs/tiny-test.toml"), []).optim.steps == 7
+    result = runner.invoke(app, ["train", "-c", "no-such", "-o", str(tmp_path / "r")])
+    assert result.exit_code == 2 and "no such config file no-such" in result.stderr and "tiny-test" in result.stderr
+
+
 def test_bad_data_spec_exit_2(tmp_path):
     result = runner.invoke(app, ["train", "--data", "forest:x", "-o", str(tmp_path / "r")])
     assert result.exit_code == 2 and "forest" in result.stderr
@@ -234,6 +248,72 @@ def test_ctrl_c_while_waiting_for_a_batch_shuts_the_loader_workers_down_first(tm
     assert caught.value is not None  # the traceback is still held here, as in the CLI
     assert multiprocessing.active_children() == []
     assert json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())["step"] == 2
+
+def test_ctrl_c_during_the_last_validation_saves_last_and_resume_finishes_the_run(tmp_path, monkeypatch):
+    import icm3d_cli.pipeline.train as trainer
+
+    real = trainer.validate
+    calls = {"n": 0}
+
+    def interrupted_validation(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:  # validation.every=3 of 6 steps: the second one is the run's last
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "validate", interrupted_validation)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), run, log=lambda _: None)
+    assert json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())["step"] == 6
+    assert [v["step"] for v in lines(run, "val")] == [3]
+    train(tiny(), run, resume=True, log=lambda _: None)  # only the last validation is left to do
+    assert [v["step"] for v in lines(run, "val")] == [3, 6]
+    said = []
+    train(tiny(), run, resume=True, log=said.append)  # a finished run: nothing is repeated
+    assert [v["step"] for v in lines(run, "val")] == [3, 6] and "already ended at step 6" in said[-1]
+
+
+def _labelled_folder(folder: Path, *, semantic_top: int = 3, scale: float = 1.0) -> Path:
+    from icm3d_cli.io import write_scan
+    from icm3d_cli.scan import Scan
+
+    folder.mkdir()
+    (folder / "classes.txt").write_text("wall\nchair\ntable\n")
+    rng = np.random.default_rng(0)
+    n = 3000
+    for name, top, factor in (("a", 3, 1.0), ("b", semantic_top, scale)):
+        xyz = rng.uniform(0, 3, (n, 3)).astype(np.float32) * factor
+        write_scan(folder / f"{name}.ply", Scan(xyz=xyz, instance=(np.arange(n) % 4).astype(np.int32),
+                                                semantic=(np.arange(n) % top).astype(np.int32)))
+    return folder
+
+
+@pytest.mark.parametrize("workers", [0, 1])
+@pytest.mark.parametrize("bad,message", [("labels", "b.ply: semantic label 3 is outside 0..2"),
+                                         ("millimetres", "b.ply: the scan spans 2,99")])
+def test_a_bad_training_scan_is_one_line_and_exit_3_with_or_without_workers(tmp_path, workers, bad, message):
+    data = _labelled_folder(tmp_path / "d", semantic_top=5 if bad == "labels" else 3,
+                            scale=1000.0 if bad == "millimetres" else 1.0)
+    result = runner.invoke(app, ["--quiet", "train", "-c", str(TINY), "--data", f"folder:{data}", "--set", 'data.val=""',
+                                 "--set", "data.val_fraction=0", "--workers", str(workers), "--steps", "6",
+                                 "-o", str(tmp_path / "r")])
+    assert result.exit_code == 3 and message in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    if bad == "millimetres":
+        assert "--scale 0.001" in result.stderr
+
+
+def test_a_fine_tune_validates_its_starting_model_so_best_is_never_worse(tmp_path):
+    first, second = tmp_path / "a", tmp_path / "b"
+    train(tiny("validation.every=0", "optim.steps=1"), first, log=lambda _: None)
+    train(tiny("optim.steps=3", f'run.init_from="{first / "checkpoints" / "last"}"'), second, log=lambda _: None)
+    val = lines(second, "val")
+    assert [v["step"] for v in val] == [0, 3]
+    best = json.loads((second / "checkpoints" / "best" / "trainer.json").read_text())
+    scores = {v["step"]: v["value"] for v in val}
+    assert best["best_step"] == max(scores, key=lambda k: (scores[k], -k)) and best["best"] == max(scores.values())
+
 
 @pytest.mark.slow
 def test_two_rank_ddp_keeps_identical_weights(tmp_path):

@@ -15,19 +15,27 @@ def convert(
     target: Annotated[Path, typer.Argument(help="Output file: .ply, .npz or .pcd.", show_default=False)],
     fmt: Annotated[str | None, typer.Option("--format", help="Read the input as this format instead of by suffix.")] = None,
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME.")] = None,
+    scale: Annotated[float | None, typer.Option("--scale", help="Multiply the coordinates by this (0.001: millimetres to metres, as training and segment expect).")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write ASCII PLY/PCD instead of binary.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace TARGET if it exists.")] = False,
 ) -> None:
     """Convert a point cloud to PLY, NPZ or PCD.
 
     Every point is kept, in order, with its colours, labels and extra fields, and the coordinates
-    keep their precision (double stays double).
+    keep their precision (double stays double); --scale multiplies them (the only change).
     """
     with report_errors():
+        import math
+
+        from icm3d_cli.errors import UsageError
         from icm3d_cli.io import read_scan, write_scan
         from icm3d_cli.io.atomic import check_writable
 
+        if scale is not None and not (math.isfinite(scale) and scale > 0):
+            raise UsageError(f"--scale {scale}: must be a positive number")
         check_writable(target, overwrite)  # before a long read of a large source
         scan = read_scan(source, fmt=fmt, fields=fields)
+        if scale is not None:
+            scan.xyz = scan.xyz * scan.xyz.dtype.type(scale)
         write_scan(target, scan, overwrite=overwrite, ascii=ascii)
         info(f"wrote {target} ({scan.num_points:,} points)")

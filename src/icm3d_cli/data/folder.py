@@ -5,7 +5,10 @@ recursively and read with :func:`icm3d_cli.io.read_scan`.
 
 The class list comes from ``classes.txt`` in the folder (one name per line, in index order;
 blank lines and ``#`` comments skipped), else from the ``class_names`` the first file carries
-(NPZ files written by icm3d do).
+(NPZ files written by ``icm3d export --to npz`` do).
+
+icm3d's own outputs in the folder (``X.icm3d.ply`` beside ``X.ply``, written by ``segment``) are
+skipped, with a warning: their labels are predictions, not ground truth.
 
 Rooms (for train/val splits): a file in a subfolder belongs to the room named by that subfolder
 (``data/office_3/scan_a.ply`` -> ``office_3``); a file at the top belongs to its own room, except
@@ -14,20 +17,31 @@ that ScanNet-style names ``sceneXXXX_YY`` group by ``sceneXXXX``.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
 
 from icm3d_cli.data.scannet import room_of as scannet_room_of
 from icm3d_cli.errors import InputError
+from icm3d_cli.pipeline.batch import is_own_output
 from icm3d_cli.scan import Scan
+
+log = logging.getLogger(__name__)
 
 SUFFIXES = (".ply", ".npz")
 CLASS_FILE = "classes.txt"
 
 
 def scan_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
+    """The labelled scans under ``folder``, sorted; icm3d's outputs left out (with a warning)."""
+    found = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
+    outputs = [p for p in found if is_own_output(p)]
+    if outputs:
+        log.warning("%s: %d icm3d output file(s) skipped, their labels are predictions (e.g. %s); "
+                    "segment with -o OUT_DIR to keep them out of a data folder", folder, len(outputs),
+                    outputs[0].relative_to(folder))
+    return [p for p in found if not is_own_output(p)]
 
 
 def room_of(folder: Path, path: Path) -> str:

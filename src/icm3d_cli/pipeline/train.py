@@ -24,11 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from icm3d_cli.config import TrainConfig, to_toml
-from icm3d_cli.errors import UsageError
+from icm3d_cli.errors import Icm3dError, UsageError
 from icm3d_cli.pipeline.checkpoints import find_checkpoint, load_training_state, save_checkpoint
 
 Log = Callable[[str], None]
@@ -161,6 +160,28 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(ln + "\n" for ln in keep), encoding="utf-8")
 
 
+def _has_validation_at(path: Path, step: int) -> bool:
+    """Whether ``metrics.jsonl`` records a validation at ``step`` (a finished run's last one)."""
+    if not path.is_file():
+        return False
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if record.get("kind") == "val" and record.get("step") == step:
+            return True
+    return False
+
+
+def _stop_workers(batches: object) -> None:
+    """Shut a DataLoader iterator's worker processes down now (the exception being raised keeps
+    the iterator alive in its traceback, so dropping the name would not)."""
+    shutdown = getattr(batches, "_shutdown_workers", None)
+    if callable(shutdown):
+        shutdown()
+
+
 def _param_checksum(network: torch.nn.Module) -> torch.Tensor:
     """Per-parameter sums (float64): a fingerprint of the weights to compare across ranks. BatchNorm
     running statistics are left out: each rank updates its own in its last forward pass."""
@@ -174,7 +195,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     from icm3d_cli.model.losses import compute_losses
     from icm3d_cli.model.network import build_network
     from icm3d_cli.pipeline.models import resolve_device
-    from icm3d_cli.pipeline.train_data import BlockDataset, collate, training_scan
+    from icm3d_cli.pipeline.train_data import BlockDataset, ScanFailure, check_metres, collate
     from icm3d_cli.render import plot_curves
 
     dev = resolve_device(device)
@@ -234,7 +255,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     val_scans = []
     if val_ds is not None and dist.main and config.validation.every > 0:
         refs = sorted(val_ds.scenes, key=lambda r: r.name)[: config.validation.max_scans]
-        val_scans = [ref.load() for ref in refs]
+        val_scans = [check_metres(ref.load(), ref.name) for ref in refs]
         log(f"validation: {len(val_scans)} scan{'s' if len(val_scans) != 1 else ''} of {val_ds.spec}")
     metadata = {"training": {"command": command, "data": config.data.train, "val": config.data.val or "(split of data)",
                              "config": config.to_dict()}}
@@ -263,13 +284,22 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             state.best, state.best_step = value, state.step
             checkpoint(best_dir)
 
+    finished = resume and state.step >= o.steps and _has_validation_at(metrics_path, state.step)
+    if finished:
+        log(f"the run had already ended at step {state.step} (pass a larger --steps to go on)")
+        return state
     t_start = time.perf_counter() - state.seconds
     t_log, since_log = time.perf_counter(), 0
     sums: dict[str, float] = {}
     batches = iter(loader)
-    interrupted = False
+    interrupted, failure = False, None
     try:
-        for step, (features, nb, targets) in zip(range(state.step, o.steps), batches):
+        if dist.main and config.run.init_from and not resume:
+            run_validation()  # the starting model's figures: `best` is never worse than the start
+        for step, batch in zip(range(state.step, o.steps), batches):
+            if isinstance(batch, ScanFailure):
+                raise batch.error
+            features, nb, targets = batch
             lr = learning_rate(config, step)
             for group in optimizer.param_groups:
                 group["lr"] = lr
@@ -306,21 +336,28 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
                 plot_curves(metrics_path, run_dir / "curves.png")
             if dist.world > 1 and config.validation.every > 0 and state.step % config.validation.every == 0:
                 torch.distributed.barrier()
+        if dist.main:  # inside the try: Ctrl-C during the last validation still saves `last`
+            run_validation()
+            checkpoint(last_dir)
+            plot_curves(metrics_path, run_dir / "curves.png")
     except KeyboardInterrupt:
         interrupted = True  # re-raised below, once the loader is gone
+    except Icm3dError as e:  # a bad scan, say: re-raised below, once the loader is gone
+        failure = e.with_traceback(None)  # its traceback (unneeded: one line is shown) holds the loader
+    except BaseException:
+        _stop_workers(batches)  # else a worker blocked on its queue outlives the process, holding its pipes
+        raise
     # Dropping the loader's iterator (its last reference, now that the handled exception and its
     # traceback are cleared) shuts its workers down and releases their queues' semaphores now:
     # the process's exit skips finalisers (cli.app._exit), and the resource tracker would warn.
     del batches
+    if failure is not None:
+        raise failure
     if interrupted:
         if dist.main:
             checkpoint(last_dir)
             log(f"interrupted: saved {last_dir} at step {state.step}")
         raise KeyboardInterrupt
-    if dist.main:
-        run_validation()
-        checkpoint(last_dir)
-        plot_curves(metrics_path, run_dir / "curves.png")
     if dist.world > 1:
         mine = _param_checksum(network).cpu()
         sums_all = [torch.zeros_like(mine) for _ in range(dist.world)]

@@ -20,6 +20,7 @@ import torch
 from icm3d_cli.config import TrainConfig
 from icm3d_cli.data.blocks import BlockSampler
 from icm3d_cli.data.datasets import Dataset
+from icm3d_cli.errors import Icm3dError, InputError
 from icm3d_cli.model.neighbours import Neighbourhoods, compute_neighbourhoods, stack_neighbourhoods
 from icm3d_cli.model.targets import BlockTargets, build_targets
 from icm3d_cli.scan import Scan
@@ -45,6 +46,27 @@ def mixed_in_scan(scan: Scan, stuff: frozenset[str], stuff_as_instances: bool, c
     if scan.class_names is None or scan.semantic is None:
         return scan
     return remap_classes(scan, class_mapping(scan.class_names, class_names), class_names)
+
+
+def check_metres(scan: Scan, name: str) -> Scan:
+    """``scan``, refused when it is too wide for metres (a millimetre scan would train on blocks of
+    a few points, silently): training has no ``--scale``, so the fix is to rescale the file."""
+    from icm3d_cli.pipeline.segment import UNIT_EXTENT, finite_extent
+
+    extent = finite_extent(scan.xyz)
+    if extent is not None and float(extent.max()) > UNIT_EXTENT:
+        size = " x ".join(f"{e:,.0f}" for e in extent)
+        raise InputError(f"the scan spans {size} units, too large for metres (training reads metres): rescale the "
+                         f"file, e.g. icm3d convert SCAN.ply SCAN_m.ply --scale 0.001 for millimetres", scan.source or name)
+    return scan
+
+
+@dataclass(frozen=True)
+class ScanFailure:
+    """A scan that training could not use, handed on as data: an exception raised in a DataLoader
+    worker reaches the main process wrapped in the worker's traceback, this keeps its one line."""
+
+    error: Icm3dError
 
 
 @dataclass
@@ -77,9 +99,11 @@ class BlockDataset(torch.utils.data.Dataset):
         keep_stuff = self.config.data.stuff_as_instances
         if mixed:
             assert self.mix is not None
-            scan = mixed_in_scan(self.mix.scenes[k].load(), self.mix.stuff, keep_stuff, self.data.class_names)
+            ref = self.mix.scenes[k]
+            scan = mixed_in_scan(check_metres(ref.load(), ref.name), self.mix.stuff, keep_stuff, self.data.class_names)
         else:
-            scan = training_scan(self.data.scenes[k].load(), self.data.stuff, keep_stuff)
+            ref = self.data.scenes[k]
+            scan = training_scan(check_metres(ref.load(), ref.name), self.data.stuff, keep_stuff)
         sampler = BlockSampler(scan, self.config.blocks, self.config.augment)
         self._samplers[key] = sampler
         while len(self._samplers) > max(self.config.data.cache_scans, 1):
@@ -94,9 +118,12 @@ class BlockDataset(torch.utils.data.Dataset):
         assert source is not None
         return mixed, int(rng.integers(len(source)))
 
-    def __getitem__(self, i: int) -> TrainSample:
+    def __getitem__(self, i: int) -> TrainSample | ScanFailure:
         rng = np.random.default_rng([self.config.run.seed, int(i)])
-        block = self._sampler(*self.source_of(rng))
+        try:
+            block = self._sampler(*self.source_of(rng))
+        except Icm3dError as e:
+            return ScanFailure(e)
         block = block.sample(rng)
         model = self.config.model
         semantic = block.semantic if block.semantic is not None else np.full(len(block.xyz), -1, np.int32)
@@ -106,6 +133,10 @@ class BlockDataset(torch.utils.data.Dataset):
         return TrainSample(torch.from_numpy(np.ascontiguousarray(block.features, np.float32)), nb, targets)
 
 
-def collate(samples: list[TrainSample]) -> tuple[torch.Tensor, Neighbourhoods, list[BlockTargets]]:
+def collate(samples: list[TrainSample | ScanFailure]) -> tuple[torch.Tensor, Neighbourhoods, list[BlockTargets]] | ScanFailure:
+    """A batch; or the first failure among its samples (the training loop raises its error)."""
+    failed = next((s for s in samples if isinstance(s, ScanFailure)), None)
+    if failed is not None:
+        return failed
     return (torch.stack([s.features for s in samples]), stack_neighbourhoods([s.neighbourhoods for s in samples]),
             [s.targets for s in samples])
