@@ -61,6 +61,27 @@ def test_truncated(tmp_path, suffix):
     read_error(cut)
 
 
+@pytest.mark.parametrize("damage,message", [
+    ("half the rows", "declares 500 points but the file holds 250 data rows"),
+    ("cut mid-row", "data rows"),
+    ("a junk row", "data row 8 holds a value that is not a number"),
+    ("a short row", "data row 8 holds 2 values"),
+])
+def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, message):
+    """Open3D reads an ASCII PCD with missing rows as zeros or uninitialised memory."""
+    scan = make_scan(n=500, extra=False)
+    write_scan(tmp_path / "full.pcd", scan, ascii=True)
+    text = (tmp_path / "full.pcd").read_text()
+    head, body = text.split("DATA ascii\n")
+    rows = body.splitlines()
+    rows = {"half the rows": rows[:250], "cut mid-row": rows[:300] + [rows[300][:5]],
+            "a junk row": rows[:7] + ["abc " * len(rows[7].split())] + rows[8:],
+            "a short row": rows[:7] + [" ".join(rows[7].split()[:2])] + rows[8:]}[damage]
+    (tmp_path / "bad.pcd").write_text(head + "DATA ascii\n" + "\n".join(rows) + "\n")
+    assert message in read_error(tmp_path / "bad.pcd")
+    assert read_scan(tmp_path / "full.pcd").num_points == 500
+
+
 def test_malformed_text(tmp_path):
     (tmp_path / "a.txt").write_text("1 2 3\n4 5\n6 7 8\n")
     assert "malformed" in read_error(tmp_path / "a.txt")

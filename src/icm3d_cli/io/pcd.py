@@ -36,8 +36,60 @@ def _looks_like_pcd(path: Path) -> None:
         raise InputError("not a PCD file (no FIELDS/DATA header)", path)
 
 
+def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
+    """The header's entries (keyword -> values) and the offset of the data after the DATA line."""
+    entries: dict[str, list[str]] = {}
+    offset = 0
+    for raw in data.splitlines(keepends=True):
+        offset += len(raw)
+        line = raw.decode("ascii", errors="replace").split("#", 1)[0].split()
+        if line:
+            entries[line[0].upper()] = line[1:]
+            if line[0].upper() == "DATA":
+                break
+    return entries, offset
+
+
+def _check_ascii_body(path: Path) -> None:
+    """Open3D reads an ASCII PCD with missing or unparsable rows as if they were there (zeros or
+    whatever memory held), so the rows are counted and parsed here first: a cut-off or corrupt
+    file is refused instead of segmented into nonsense."""
+    with open(path, "rb") as f:
+        header, offset = _pcd_header(f.read(65536))  # a binary file is not read whole here
+    if [v.lower() for v in header.get("DATA", [])] != ["ascii"]:
+        return
+    data = path.read_bytes()
+    try:
+        declared = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
+        width = sum(int(c) for c in header["COUNT"]) if "COUNT" in header else len(header.get("FIELDS", []))
+    except (KeyError, IndexError, ValueError):
+        raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT) and FIELDS/COUNT", path) from None
+    rows = [line.split() for line in data[offset:].decode("ascii", errors="replace").splitlines() if line.strip()]
+    if len(rows) != declared:
+        raise InputError(f"the header declares {declared:,} points but the file holds {len(rows):,} data rows "
+                         "(truncated or malformed)", path)
+    short = next((i for i, row in enumerate(rows) if len(row) != width), None)
+    if short is not None:
+        raise InputError(f"data row {short + 1} holds {len(rows[short])} values, the header's fields {width} "
+                         "(truncated or malformed)", path)
+    try:
+        np.array([value for row in rows for value in row], dtype=np.float64)
+    except ValueError:
+        bad = next(i for i, row in enumerate(rows) if not all(_is_number(v) for v in row))
+        raise InputError(f"data row {bad + 1} holds a value that is not a number: {' '.join(rows[bad])[:60]!r}", path) from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
     _looks_like_pcd(path)
+    _check_ascii_body(path)
     o3d = _open3d()
     cloud = o3d.t.io.read_point_cloud(str(path))
     if "positions" not in cloud.point or len(cloud.point.positions) == 0:
