@@ -309,6 +309,25 @@ def test_check_out_dir_names_what_is_wrong(tmp_path, monkeypatch):
         check_out_dir(tmp_path / "new")
 
 
+def test_check_writable_refuses_a_folder_a_file_as_folder_and_no_permission_before_any_work(tmp_path, monkeypatch):
+    from icm3d_cli.errors import OutputExistsError, UsageError
+    from icm3d_cli.io.atomic import check_writable
+
+    check_writable(tmp_path / "new" / "m.json", overwrite=False)  # its folder is made when written
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(OutputExistsError):
+        check_writable(tmp_path / "afile", overwrite=False)
+    check_writable(tmp_path / "afile", overwrite=True)
+    with pytest.raises(UsageError, match="is a folder; name the file"):
+        check_writable(tmp_path / "adir", overwrite=True)
+    with pytest.raises(UsageError, match=f"cannot write here: {tmp_path / 'afile'} is not a folder"):
+        check_writable(tmp_path / "afile" / "m.json", overwrite=False)
+    monkeypatch.setattr("os.access", lambda path, mode: False)
+    with pytest.raises(UsageError, match="cannot write here: no permission to write in"):
+        check_writable(tmp_path / "m.json", overwrite=False)
+
+
 def test_unnamed_columns_are_colours_only_when_they_can_be_and_pts_has_intensity_first(tmp_path, caplog):
     from icm3d_cli.io import read_scan
 

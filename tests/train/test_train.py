@@ -148,6 +148,13 @@ def test_a_shipped_config_is_found_by_name_or_by_its_checkout_path_from_any_fold
     assert result.exit_code == 2 and "no such config file no-such" in result.stderr and "tiny-test" in result.stderr
 
 
+def test_a_run_folder_that_cannot_be_one_is_exit_2_before_any_work(tmp_path):
+    (tmp_path / "afile").write_text("")
+    for out in ("afile", "afile/run"):
+        result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / out)])
+        assert result.exit_code == 2 and "not a folder" in result.stderr and "internal" not in result.stderr
+
+
 def test_bad_data_spec_exit_2(tmp_path):
     result = runner.invoke(app, ["train", "--data", "forest:x", "-o", str(tmp_path / "r")])
     assert result.exit_code == 2 and "forest" in result.stderr

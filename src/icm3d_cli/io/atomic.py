@@ -15,25 +15,40 @@ from pathlib import Path
 from icm3d_cli.errors import OutputExistsError, UsageError
 
 
-def check_out_dir(folder: str | os.PathLike[str], option: str = "-o") -> None:
-    """Refuse an output folder that cannot be one: an existing file, or a folder (or, if it does
-    not exist yet, its nearest existing parent) this process may not write into."""
-    folder = Path(folder)
+def _folder_problem(folder: Path) -> str | None:
+    """Why ``folder`` cannot take output (an existing file; a folder, or if it does not exist yet
+    its nearest existing parent, this process may not write into), or None."""
     if folder.exists() and not folder.is_dir():
-        raise UsageError(f"{option} {folder}: exists and is not a folder")
+        return "exists and is not a folder"
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise UsageError(f"{option} {folder}: {existing} is not a folder")
+        return f"{existing} is not a folder"
     if not os.access(existing, os.W_OK | os.X_OK):
-        raise UsageError(f"{option} {folder}: no permission to write in {existing}")
+        return f"no permission to write in {existing}"
+    return None
 
 
-def check_writable(path: Path, overwrite: bool) -> None:
-    """Refuse an existing target unless ``overwrite``."""
+def check_out_dir(folder: str | os.PathLike[str], option: str = "-o") -> None:
+    """Refuse an output folder that cannot be one (see :func:`_folder_problem`)."""
+    problem = _folder_problem(Path(folder))
+    if problem:
+        raise UsageError(f"{option} {folder}: {problem}")
+
+
+def check_writable(path: str | os.PathLike[str], overwrite: bool) -> None:
+    """Refuse a target that is a folder, an existing one unless ``overwrite``, and one whose
+    folder cannot be made or written in: before any work, with a one-line reason."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError("is a folder; name the file to write", path)
     if path.exists() and not overwrite:
         raise OutputExistsError("exists; pass --overwrite to replace it", path)
+    problem = _folder_problem(path.parent if str(path.parent) else Path("."))
+    if problem:
+        raise UsageError(f"cannot write here: {path.parent} is not a folder" if problem.startswith("exists")
+                         else f"cannot write here: {problem}", path)
 
 
 @contextmanager

@@ -198,9 +198,12 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     from icm3d_cli.pipeline.train_data import BlockDataset, ScanFailure, check_metres, collate
     from icm3d_cli.render import plot_curves
 
+    from icm3d_cli.io.atomic import check_out_dir
+
     dev = resolve_device(device)
     dist = _distributed(dev)
     run_dir = Path(run_dir)
+    check_out_dir(run_dir)  # before the data is read: a run folder that cannot be one is exit 2
     train_ds, val_ds, mix_ds = _datasets(config)
     config = config.with_data_classes(train_ds.class_names)
     o = config.optim
