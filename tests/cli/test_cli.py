@@ -132,6 +132,21 @@ def test_global_flags_after_the_subcommand_move_in_front_of_it(typed, meant):
     assert hoist_global_flags(typed) == meant
 
 
+@pytest.mark.parametrize("args,message", [
+    (["segment", "x.ply", "--bogus"], "error: No such option: --bogus (see "),
+    (["--threads", "0", "info", "x.ply"], "--threads must be at least 1"),
+    (["segment", "x.ply", "--block-size", "abc"], "'--block-size'"),
+    (["nosuch"], "No such command 'nosuch'"),
+])
+def test_an_option_mistake_is_one_line_and_exit_2(args, message):
+    """As every other error: one line, not the parser's usage block and boxed message."""
+    done = subprocess.run([sys.executable, "-m", "icm3d_cli", *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    alone = subprocess.run([sys.executable, "-m", "icm3d_cli"], capture_output=True, text=True, timeout=120)
+    assert alone.returncode == 2 and "Usage: " in alone.stdout + alone.stderr  # no command: the help
+
+
 def test_verbose_after_the_subcommand_shows_the_traceback(tmp_path):
     (tmp_path / "bad.ply").write_text("not a ply\n")
     done = subprocess.run([sys.executable, "-m", "icm3d_cli", "info", str(tmp_path / "bad.ply"), "--verbose"],

@@ -9,6 +9,8 @@ from __future__ import annotations
 import os
 from typing import Annotated
 
+import sys
+
 import typer
 
 from icm3d_cli import __version__
@@ -85,8 +87,6 @@ def hoist_global_flags(args: list[str]) -> list[str]:
 
 
 def main() -> None:
-    import sys
-
     sys.argv[1:] = hoist_global_flags(sys.argv[1:])
     # Before torch loads: OpenMP threads that spin while waiting make torch many times slower as
     # soon as another process uses the cores (measured: 1M points in 152 s instead of 30 s).
@@ -94,10 +94,35 @@ def main() -> None:
     # glibc would hand each forward's multi-MB buffers back to the system and page-fault them in
     # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
     keep_freed_memory()
+    click_error, help_error = _click_errors()
     try:
-        app()
+        code = app(standalone_mode=False)
     except SystemExit as e:
         _exit(e.code)
+    except typer.Abort:
+        _exit(130)
+    except click_error as e:
+        if help_error is not None and isinstance(e, help_error):  # `icm3d` alone: the help, as before
+            e.show()
+            _exit(e.exit_code)
+        _exit(_usage_error(e))  # an option mistake: one line, as every other error
+    else:
+        _exit(code if isinstance(code, int) else 0)
+
+
+def _click_errors() -> tuple[type[Exception], type[Exception] | None]:
+    """The parser's error base class and its "no arguments: show the help" error: click's, or the
+    copy of click that newer typer versions carry (found from ``typer.BadParameter``)."""
+    base = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+    return base, getattr(sys.modules[base.__module__], "NoArgsIsHelpError", None)
+
+
+def _usage_error(error) -> int:
+    """Print a command-line parsing error as one line (not click's usage block) and return its code."""
+    ctx = getattr(error, "ctx", None)
+    where = f" (see {ctx.command_path} --help)" if ctx is not None and ctx.command_path else ""
+    console.error_line(error.format_message() + where)
+    return error.exit_code
 
 
 def _exit(code: object) -> None:
@@ -107,7 +132,6 @@ def _exit(code: object) -> None:
     with torch loaded it costs 0.7-1 s (``python -c "import torch"``: 2.4-2.5 s, with
     ``os._exit(0)`` after the import: 1.4-1.9 s)."""
     import logging
-    import sys
 
     if "torch" not in sys.modules:
         sys.exit(code)
