@@ -89,6 +89,22 @@ def test_one_file_every_point_labelled_in_order_with_its_fields(tmp_path, model)
     assert not (tmp_path / "summary.json").exists()  # one file: no batch summary
 
 
+def test_a_summary_that_cannot_be_written_is_not_reported_as_written(tmp_path, model, monkeypatch):
+    import icm3d_cli.pipeline.segment_batch as batch
+
+    for name in ("a", "b"):
+        scan_file(tmp_path / f"{name}.ply", seed=ord(name))
+
+    def refused(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(batch, "write_summary", refused)
+    result = run("segment", tmp_path, "-m", model)
+    assert result.exit_code == 0, result.stderr
+    assert "cannot write" in result.stderr and "summary.json (Permission denied)" in result.stderr
+    assert "wrote" not in result.stderr.split("summary.json (Permission denied)")[1]
+
+
 def test_folder_with_a_corrupt_file_resume_and_overwrite(folder, model):
     first = run("segment", folder, "-m", model)
     assert first.exit_code == 1

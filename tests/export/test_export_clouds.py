@@ -121,6 +121,14 @@ def test_scannet_without_class_names_asks_for_them(labelled, tmp_path):
     assert len((tmp_path / "sub" / "room.txt").read_text().splitlines()) == 2  # chair and desk, as with the summary
 
 
+def test_a_corrupt_summary_is_an_input_error_not_silently_lost_class_names(labelled, tmp_path):
+    path, _, _ = labelled
+    (tmp_path / "room.icm3d.json").write_text("{bad")
+    result = run("export", path, "--to", "s3dis", "-o", tmp_path / "sub")
+    assert result.exit_code == 3 and "cannot read the summary beside it, room.icm3d.json" in result.stderr
+    assert not (tmp_path / "sub" / "room").exists()
+
+
 def test_export_without_a_format_says_it_is_required(labelled):
     result = run("export", labelled[0])
     assert result.exit_code == 2 and "--to FORMAT is required" in result.stderr

@@ -139,9 +139,11 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     if summary.is_file():
         try:
             doc = json.loads(summary.read_text(encoding="utf-8"))
-            doc = doc if isinstance(doc, dict) else {}
-        except (OSError, ValueError):
-            doc = {}
+        except (OSError, ValueError) as e:  # as evaluate does: its class names would be lost unseen
+            raise InputError(f"cannot read the summary beside it, {summary.name} ({e}); its class names come "
+                             "from there: fix or remove it (then give --classes)", path) from None
+        if not isinstance(doc, dict):
+            raise InputError(f"the summary beside it, {summary.name}, is not a JSON object", path)
     if names is None:
         found = doc.get("classes")
         names = [str(n) for n in found] if isinstance(found, list) and found else None

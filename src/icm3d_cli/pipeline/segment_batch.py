@@ -482,4 +482,5 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
                 write_summary(summary, model, ordered)
             except OSError as e:
                 log.warning("cannot write %s (%s)", summary, e.strerror or e)
+                summary = None  # the result names only what was written
     return BatchResult(jobs, [results[j.index] for j in jobs], summary)
