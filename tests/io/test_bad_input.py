@@ -122,6 +122,15 @@ def test_unknown_fields_override(tmp_path):
     assert "no such field" in read_error(tmp_path / "a.ply", fields="instance=nothing")
 
 
+def test_a_label_column_read_as_colour_is_explained(tmp_path):
+    """x y z instance semantic extra: columns 3-5 fit 0-255, so they are read as colours."""
+    table = np.column_stack([np.random.default_rng(0).random((20, 3)), np.arange(20) % 4, np.arange(20) % 3, np.ones(20)])
+    np.save(tmp_path / "six.npy", table)
+    message = read_error(tmp_path / "six.npy", fields="instance=3")
+    assert "no such field (other fields: none besides the coordinates and colours)" in message
+    assert "3-5 are read as colours" in message
+
+
 def test_pickled_npy_refused(tmp_path):
     np.save(tmp_path / "a.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
     read_error(tmp_path / "a.npy")

@@ -14,7 +14,7 @@ def convert(
     source: Annotated[Path, typer.Argument(help="Input point cloud (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ).", show_default=False)],
     target: Annotated[Path, typer.Argument(help="Output file: .ply, .npz or .pcd.", show_default=False)],
     fmt: Annotated[str | None, typer.Option("--format", help="Read the input as this format instead of by suffix.")] = None,
-    fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME.")] = None,
+    fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME (NAME: a field, or a column number of a table without a header).")] = None,
     scale: Annotated[float | None, typer.Option("--scale", help="Multiply the coordinates by this (0.001: millimetres to metres, as training and segment expect).")] = None,
     ascii: Annotated[bool, typer.Option("--ascii", help="Write ASCII PLY/PCD instead of binary.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace TARGET if it exists.")] = False,

@@ -27,7 +27,7 @@ from icm3d_cli.errors import InputError
 from icm3d_cli.pipeline.batch import is_own_output
 from icm3d_cli.scan import Scan
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("icm3d")
 
 SUFFIXES = (".ply", ".npz")
 CLASS_FILE = "classes.txt"

@@ -118,9 +118,12 @@ def _resolve_override(columns: Mapping[str, np.ndarray], name: str, kind: str, p
     lower = {k.lower(): k for k in columns}
     if name.lower() in lower:
         return lower[name.lower()]
-    raise InputError(
-        f"--fields {kind}={name}: no such field (fields: {', '.join(columns)})", path
-    )
+    others = ", ".join(columns) or "none besides the coordinates and colours"
+    hint = ""
+    if name.isdigit() and int(name) < 6:  # an unnamed table's first columns are not label fields
+        hint = ("; in a table without a header, columns 0-2 are x y z and 3-5 are read as colours when "
+                "their values fit 0-255, so name a later column, or give the file a header")
+    raise InputError(f"--fields {kind}={name}: no such field (other fields: {others}){hint}", path)
 
 
 def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:

@@ -160,6 +160,14 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(ln + "\n" for ln in keep), encoding="utf-8")
 
 
+def validation_line(val, names: list[str]) -> str:
+    """The log line naming what validation scores: the scans (a few), and how many of the held-out
+    ones ``validation.max_scans`` left out."""
+    shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
+    left = f"; {len(val) - len(names)} more held out, left out by validation.max_scans" if len(val) > len(names) else ""
+    return f"validation: {len(names)} scan{'s' if len(names) != 1 else ''} of {val.spec} ({shown}){left}"
+
+
 def _has_validation_at(path: Path, step: int) -> bool:
     """Whether ``metrics.jsonl`` records a validation at ``step`` (a finished run's last one)."""
     if not path.is_file():
@@ -259,7 +267,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if val_ds is not None and dist.main and config.validation.every > 0:
         refs = sorted(val_ds.scenes, key=lambda r: r.name)[: config.validation.max_scans]
         val_scans = [check_metres(ref.load(), ref.name) for ref in refs]
-        log(f"validation: {len(val_scans)} scan{'s' if len(val_scans) != 1 else ''} of {val_ds.spec}")
+        log(validation_line(val_ds, [ref.name for ref in refs]))
     metadata = {"training": {"command": command, "data": config.data.train, "val": config.data.val or "(split of data)",
                              "config": config.to_dict()}}
     if mix_ds is not None:
