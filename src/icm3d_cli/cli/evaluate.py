@@ -45,7 +45,8 @@ def present(result: dict[str, Any]) -> None:
         table.add_column(k, justify="right")
     table.add_row(*(_pct(v) for v in ag.values()))
     stdout.print(table)
-    stdout.print(f"{result['num_scans']} scans, {len(result['classes'])} classes", markup=False)
+    n = result["num_scans"]
+    stdout.print(f"{n} scan{'' if n == 1 else 's'}, {len(result['classes'])} classes", markup=False)
 
 
 def evaluate(
@@ -115,7 +116,7 @@ def evaluate(
         pairs = pair_files(predictions, gt)
         names = resolve_classes(pairs, classes)
         excluded = [c.strip() for c in exclude_classes.split(",") if c.strip()]
-        info(f"evaluating {len(pairs)} scans")
+        info(f"evaluating {len(pairs)} scan{'' if len(pairs) == 1 else 's'}")
         result = run_metrics(iter_pairs(pairs, fields), names, excluded, min_points)
         _output(result, json_out, overwrite)
 
