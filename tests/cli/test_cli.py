@@ -231,6 +231,8 @@ def test_convert_unwritable_format(tmp_path):
     source = write_scan(tmp_path / "a.ply", make_scan(n=5))
     result = run("convert", str(source), str(tmp_path / "b.txt"))
     assert result.exit_code == 2 and "cannot write TXT" in result.stderr
+    result = run("convert", str(tmp_path / "missing.ply"), str(tmp_path / "noext"))  # found before reading
+    assert result.exit_code == 2 and "cannot tell the format to write from its suffix" in result.stderr
 
 
 def test_real_subprocess(tmp_path):

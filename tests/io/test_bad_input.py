@@ -133,7 +133,10 @@ def test_a_label_column_read_as_colour_is_explained(tmp_path):
 
 def test_pickled_npy_refused(tmp_path):
     np.save(tmp_path / "a.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
-    read_error(tmp_path / "a.npy")
+    assert "holds pickled Python objects, which icm3d never loads" in read_error(tmp_path / "a.npy")
+    write_scan(tmp_path / "b.ply", make_scan(n=5))  # not NumPy at all: not NumPy's "load it unsafely" hint
+    message = read_error(tmp_path / "b.ply", fmt="npz")
+    assert "is not a NumPy .npy or .npz file" in message and "allow_pickle" not in message
 
 
 def test_non_finite_points_kept_with_warning(tmp_path, caplog):

@@ -30,10 +30,12 @@ def convert(
         from icm3d_cli.errors import UsageError
         from icm3d_cli.io import read_scan, write_scan
         from icm3d_cli.io.atomic import check_writable
+        from icm3d_cli.io.registry import writable_format
 
         if scale is not None and not (math.isfinite(scale) and scale > 0):
             raise UsageError(f"--scale {scale}: must be a positive number")
-        check_writable(target, overwrite)  # before a long read of a large source
+        writable_format(target)  # both before a long read of a large source
+        check_writable(target, overwrite)
         scan = read_scan(source, fmt=fmt, fields=fields)
         if scale is not None:
             scan.xyz = scan.xyz * scan.xyz.dtype.type(scale)

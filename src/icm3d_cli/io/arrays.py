@@ -29,6 +29,12 @@ def _load(path: Path, **kw):
     try:
         return np.load(path, allow_pickle=False, **kw)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        if "pickle" in str(e):  # NumPy takes any file that is not .npy/.npz for a pickle, and says so
+            with open(path, "rb") as f:
+                magic = f.read(6)
+            what = ("holds pickled Python objects, which icm3d never loads (save plain numeric arrays)"
+                    if magic == b"\x93NUMPY" else "is not a NumPy .npy or .npz file")
+            raise InputError(what, path) from None
         raise InputError(f"unreadable NumPy file ({e})", path) from e
 
 

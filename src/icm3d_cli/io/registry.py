@@ -56,6 +56,19 @@ def format_of(path: Path, fmt: str | None = None) -> str:
     raise InputError(f"unknown file type {suffix or '(none)'!r} (known: {known}; or pass --format)", path)
 
 
+def writable_format(path: Path, fmt: str | None = None) -> str:
+    """The format ``write_scan`` would write ``path`` in; a usage error (the command line names
+    the target) if it cannot write that format or the suffix names none."""
+    try:
+        fmt = format_of(Path(path), fmt)
+    except InputError:
+        raise UsageError(f"{path}: cannot tell the format to write from its suffix "
+                         f"(writable: {', '.join('.' + w for w in WRITABLE)})") from None
+    if fmt not in WRITABLE:
+        raise UsageError(f"cannot write {fmt.upper()} (writable: {', '.join(WRITABLE)})")
+    return fmt
+
+
 def is_point_cloud(path: Path) -> bool:
     """Whether ``path`` has a suffix icm3d reads (for expanding folders)."""
     return any(path.suffix.lower() in s for s in FORMATS.values())
@@ -97,9 +110,7 @@ def write_scan(
     is replaced only with ``overwrite``.
     """
     path = Path(path)
-    fmt = format_of(path, fmt)
-    if fmt not in WRITABLE:
-        raise UsageError(f"cannot write {fmt.upper()} (writable: {', '.join(WRITABLE)})")
+    fmt = writable_format(path, fmt)
     check_writable(path, overwrite)
     columns = output_columns(scan, segmentation)
     with atomic_path(path, overwrite) as tmp:
