@@ -200,13 +200,12 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
           progress: Callable[[int, int, dict[str, float]], None] | None = None, log: Log = print,
           command: str = "") -> TrainState:
     """Train ``config`` into ``run_dir``; returns the final state."""
+    from icm3d_cli.io.atomic import check_out_dir
     from icm3d_cli.model.losses import compute_losses
     from icm3d_cli.model.network import build_network
     from icm3d_cli.pipeline.models import resolve_device
     from icm3d_cli.pipeline.train_data import BlockDataset, ScanFailure, check_metres, collate
     from icm3d_cli.render import plot_curves
-
-    from icm3d_cli.io.atomic import check_out_dir
 
     dev = resolve_device(device)
     dist = _distributed(dev)
