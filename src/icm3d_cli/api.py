@@ -18,6 +18,7 @@ Errors are :class:`~icm3d_cli.errors.Icm3dError` subclasses
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,7 @@ import numpy as np
 from icm3d_cli.errors import InputError
 from icm3d_cli.pipeline.block_workers import BlockWorkers
 from icm3d_cli.pipeline.models import DEFAULT_MODEL, Model, open_model, resolve_model
-from icm3d_cli.pipeline.segment import SegmentOptions, segment_scan
+from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan
 from icm3d_cli.pipeline.segment_batch import BatchOptions, BatchResult, Reporter, run_batch
 from icm3d_cli.scan import Scan, Segmentation
 
@@ -36,6 +37,7 @@ __all__ = ["DEFAULT_MODEL", "BlockWorkers", "Model", "Scan", "Segmentation", "Se
            "segment_scan_object", "segment_files", "export_clouds", "export_network"]
 
 _CACHE: dict[tuple[str, str, str], Model] = {}
+log = logging.getLogger("icm3d")
 
 
 def load_model(name_or_path: str | os.PathLike[str] = DEFAULT_MODEL, device: str = "cpu",
@@ -64,8 +66,10 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
     from icm3d_cli.io.fields import to_uint8_colours
 
     xyz = np.asarray(xyz)
-    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0 or not np.issubdtype(xyz.dtype, np.number):
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
         raise InputError(f"xyz must be a non-empty numeric (N, 3) array, got shape {xyz.shape}")
+    if not np.issubdtype(xyz.dtype, np.number) or np.issubdtype(xyz.dtype, np.bool_):
+        raise InputError(f"xyz must be a numeric (N, 3) array, got dtype {xyz.dtype}")
     if not np.issubdtype(xyz.dtype, np.floating):
         xyz = xyz.astype(np.float64)
     colours = None
@@ -79,9 +83,14 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
 
 def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
                         workers: BlockWorkers | None = None, **options: Any) -> Segmentation:
-    """:func:`segment` for a :class:`Scan` (what ``icm3d_cli.io.read_scan`` returns)."""
+    """:func:`segment` for a :class:`Scan` (what ``icm3d_cli.io.read_scan`` returns). Logs (the
+    ``icm3d`` logger) the warnings ``icm3d segment`` prints: units that do not look like metres,
+    a model for another scale of scene, coordinates stored too coarsely."""
     settings = SegmentOptions.from_options(**options)  # before the model loads: a typo fails at once
-    segmentation, _ = segment_scan(scan, _model(model), settings, workers=workers)
+    loaded = _model(model)
+    for message in scan_warnings(scan.xyz, loaded, settings):
+        log.warning("%s: %s", scan.source or "scan", message)
+    segmentation, _ = segment_scan(scan, loaded, settings, workers=workers)
     return segmentation
 
 

@@ -252,6 +252,36 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
     return None
 
 
+FLOAT32_STEP = 0.005  # metres: float32 coordinates this coarse or coarser are worth a warning
+
+
+def coarse_float_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
+    """A warning when ``xyz`` is stored in single (or half) precision so far from the origin that
+    its values are rounded to steps over 5 mm (float32 at 1e6 m: 6 cm); else None. The file
+    already holds the rounded values, so the fix lies where it was written."""
+    if not np.issubdtype(xyz.dtype, np.floating) or xyz.dtype.itemsize >= 8:
+        return None
+    mask = np.isfinite(xyz).all(axis=1)
+    if not mask.any():
+        return None
+    largest = float(np.abs(xyz[mask]).max())
+    step = float(np.spacing(xyz.dtype.type(largest))) * scale
+    if step <= FLOAT32_STEP:
+        return None
+    size = f"{step * 1000:.0f} mm" if step < 0.01 else f"{step * 100:.0f} cm"
+    return (f"its coordinates are {xyz.dtype} and reach {largest:,.0f}, so they are stored in steps of about {size}: "
+            f"fine detail is already lost; store such coordinates as doubles (PLY double, LAS), or subtract an offset first")
+
+
+def scan_warnings(xyz: np.ndarray, model: Model, options: SegmentOptions) -> list[str]:
+    """What segment warns of before it runs on ``xyz``: units that do not look like metres, a
+    model made for another scale of scene, coordinates stored too coarsely."""
+    found = [unit_warning(xyz, options.scale) or scale_hint(xyz, options.block_config(model).block_size,
+                                                             options.voxel(model), model.name, options.scale),
+             coarse_float_warning(xyz, options.scale)]
+    return [message for message in found if message]
+
+
 def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
     """Refuse a scan whose tiling would need more than MAX_WINDOWS windows (units mistake)."""
     extent = xyz.max(axis=0).astype(np.float64) - xyz.min(axis=0)

@@ -29,7 +29,7 @@ import numpy as np
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
 from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
-from icm3d_cli.pipeline.segment import SegmentOptions, scale_hint, segment_scan, unit_warning
+from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan
 
 if TYPE_CHECKING:
     from icm3d_cli.pipeline.block_workers import BlockWorkers
@@ -269,9 +269,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     try:
         scan = read_scan(job.input, fields=batch.fields)
         result.points = scan.num_points
-        message = unit_warning(scan.xyz, options.scale) or scale_hint(
-            scan.xyz, options.block_config(model).block_size, options.voxel(model), model.name, options.scale)
-        if message:
+        for message in scan_warnings(scan.xyz, model, options):
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress, workers)
         result.instances = len(segmentation.instances)
