@@ -187,3 +187,16 @@ def test_las_without_laspy(tmp_path, monkeypatch):
     (tmp_path / "a.las").write_bytes(b"LASF" + bytes(300))
     monkeypatch.setattr(builtins, "__import__", no_laspy)
     assert "pip install 'icm3d[las]'" in read_error(tmp_path / "a.las")
+
+
+def test_colours_that_are_no_colours_are_read_as_black_with_a_warning(caplog):
+    from icm3d_cli.io.fields import to_uint8_colours
+
+    with caplog.at_level("WARNING", logger="icm3d"):
+        out = to_uint8_colours(np.array([[np.nan, 0.5, -1.0], [1.0, 1.0, 1.0]]))
+    np.testing.assert_array_equal(out, [[0, 128, 0], [255, 255, 255]])
+    assert "2 colour values are non-finite or negative" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="icm3d"):
+        to_uint8_colours(np.array([[0.2, 0.5, 1.0]]))
+    assert caplog.text == ""

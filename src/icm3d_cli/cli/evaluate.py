@@ -46,7 +46,9 @@ def present(result: dict[str, Any]) -> None:
     table.add_row(*(_pct(v) for v in ag.values()))
     stdout.print(table)
     n = result["num_scans"]
-    stdout.print(f"{n} scan{'' if n == 1 else 's'}, {len(result['classes'])} classes", markup=False)
+    stdout.print(f"{n} scan{'' if n == 1 else 's'}, {len(result['classes'])} classes "
+                 "('-': undefined, e.g. a class without ground-truth instances, or none of --min-points points for AP; "
+                 "means leave them out)", markup=False)
 
 
 def evaluate(

@@ -135,7 +135,11 @@ def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
         if rgb.size and rgb.max() > 255:
             return (rgb.astype(np.uint32) >> 8).astype(np.uint8)
         return np.clip(rgb, 0, 255).astype(np.uint8)
-    values = np.nan_to_num(rgb.astype(np.float64))
+    values = rgb.astype(np.float64)
+    bad = int((~np.isfinite(values) | (values < 0)).sum())
+    if bad:
+        log.warning("%d colour values are non-finite or negative; they are read as 0", bad)
+        values = np.where(np.isfinite(values), values, 0.0)
     if values.size and values.max() <= 1.0:
         values = values * 255.0
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
