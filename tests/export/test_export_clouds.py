@@ -192,6 +192,8 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     src.return_number = 1 + np.arange(n) % 3
     src.classification = (np.arange(n) % 5).astype(np.uint8)
     src.reflect = rng.random(n).astype(np.float32)
+    colours = rng.integers(0, 65536, (n, 3)).astype(np.uint16)  # 16-bit: the labelled PLY holds 8
+    src.red, src.green, src.blue = colours.T
     scan_path = tmp_path / "site.las"
     src.write(str(scan_path))
     before = scan_path.read_bytes()
@@ -217,6 +219,8 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
         assert np.array_equal(np.asarray(las[name]), np.asarray(src[name])), name
     assert np.array_equal(np.asarray(las.input_classification), np.asarray(src.classification))
     assert np.array_equal(np.asarray(las.instance), instance)
+    # the source's 16-bit colours, not the labelled cloud's 8 bits scaled back up
+    assert np.array_equal(np.stack([np.asarray(las[c]) for c in ("red", "green", "blue")], axis=1), colours)
 
 def test_las_of_a_large_millimetre_site_takes_a_coarser_grid(tmp_path):
     """A 300 m site in millimetres (no LAS source) does not fit 0.1 mm in 32-bit integers: the

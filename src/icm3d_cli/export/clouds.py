@@ -21,7 +21,7 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``.
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb). A scan segmented from a LAS/LAZ file that is
   still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
-  keys); otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
+  keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
   the cloud's extent. Classification from
   the semantic class: ``--label-map`` (name or index -> code), else the documented default
   64 + class index (the user-definable range), 1 (unclassified) for -1. Extra-bytes dimensions
@@ -392,7 +392,8 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     codes = las_codes(cloud.class_names, label_map)
     header = laspy.LasHeader(point_format=7, version="1.4")
     xyz = scan.xyz.astype(np.float64)
-    source = source_las_header(cloud)
+    found = source_las_header(cloud)
+    source = found[1] if found is not None else None
     if source is not None:  # the scan came from this LAS file: its grid and coordinate system
         header.offsets, header.scales = np.asarray(source.offsets), np.asarray(source.scales)
         crs = [v for v in list(source.vlrs) + list(getattr(source, "evlrs", None) or []) if type(v).__name__ in LAS_CRS_RECORDS]
@@ -414,7 +415,9 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     for name, values in {**standard, **extra}.items():
         las[name] = values
     if scan.rgb is not None:
-        rgb16 = scan.rgb.astype(np.uint16) * 257
+        rgb16 = source_las_colours(found[0], scan.rgb) if found is not None else None
+        if rgb16 is None:
+            rgb16 = scan.rgb.astype(np.uint16) * 257
         las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
     semantic = cloud.semantic.astype(np.int64)
     las.classification = codes[np.where((semantic >= 0) & (semantic < len(cloud.class_names)), semantic, len(cloud.class_names))]
@@ -444,8 +447,8 @@ def las_scales(xyz: np.ndarray) -> np.ndarray:
 
 
 def source_las_header(cloud: Labelled):
-    """The header of the LAS/LAZ scan ``cloud`` was segmented from (its summary's input), if that
-    file is still there and holds as many points; else None."""
+    """``(path, header)`` of the LAS/LAZ scan ``cloud`` was segmented from (its summary's input),
+    if that file is still there and holds as many points; else None."""
     import laspy
 
     for path in cloud.protected[1:]:
@@ -457,8 +460,28 @@ def source_las_header(cloud: Labelled):
         except Exception:  # noqa: BLE001 (laspy raises many types; an unreadable source is no source)
             continue
         if header.point_count == cloud.scan.num_points:
-            return header
+            return path, header
     return None
+
+
+def source_las_colours(path: Path, rgb: np.ndarray) -> np.ndarray | None:
+    """The source LAS file's own 16-bit colours ``(N, 3)`` where they are the colours ``rgb`` was
+    read from (the labelled cloud holds them as 8 bits), so an export keeps their precision; else
+    None."""
+    import laspy
+
+    from icm3d_cli.io.fields import to_uint8_colours
+
+    try:
+        with laspy.open(str(path)) as reader:
+            points = reader.read_points(reader.header.point_count)
+        names = set(points.point_format.dimension_names)
+        if not {"red", "green", "blue"} <= names:
+            return None
+        rgb16 = np.stack([np.asarray(points[c], dtype=np.uint16) for c in ("red", "green", "blue")], axis=1)
+    except Exception:  # noqa: BLE001 (laspy raises many types; then the 8-bit colours it is)
+        return None
+    return rgb16 if rgb16.shape == rgb.shape and np.array_equal(to_uint8_colours(rgb16), rgb) else None
 
 
 LAS_OWN = {"x", "y", "z", "red", "green", "blue", "instance", "semantic", "score"}
