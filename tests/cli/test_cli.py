@@ -147,6 +147,13 @@ def test_an_option_mistake_is_one_line_and_exit_2(args, message):
     assert alone.returncode == 2 and "Usage: " in alone.stdout + alone.stderr  # no command: the help
 
 
+def test_train_alone_shows_its_help_instead_of_starting_a_run(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "icm3d_cli", "train"], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path)
+    assert done.returncode == 2 and "--data" in done.stdout + done.stderr
+    assert not (tmp_path / "runs").exists()
+
+
 def test_verbose_after_the_subcommand_shows_the_traceback(tmp_path):
     (tmp_path / "bad.ply").write_text("not a ply\n")
     done = subprocess.run([sys.executable, "-m", "icm3d_cli", "info", str(tmp_path / "bad.ply"), "--verbose"],

@@ -37,7 +37,8 @@ app = typer.Typer(
 )
 
 for command in (segment, train, evaluate, export, info, convert, synth):
-    app.command(epilog=EXIT_CODES_HELP)(command)
+    # `icm3d train` alone would start an hour-long run of the default config: it shows the help
+    app.command(epilog=EXIT_CODES_HELP, no_args_is_help=command is train)(command)
 
 
 def _version(value: bool) -> None:
