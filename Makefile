@@ -1,5 +1,5 @@
 # icm3d: `make demo` and `make test` set everything up on first use (a .venv in this folder).
-# Needs Python >= 3.10 with venv, and root or sudo once for the system library libusb-1.0 (Open3D).
+# Needs Python >= 3.11 with venv, and root or sudo once for the system library libusb-1.0 (Open3D).
 
 PYTHON ?= python3
 VENV   := .venv

@@ -53,6 +53,35 @@ def provenance(path: Path) -> str:
     return f"last committed {when} (commit {commit}); it holds what that version measured"
 
 
+# A model name that later passed to another model: results committed before the date mean the
+# model now kept under the new name (the default model became the centroid head on that day).
+RENAMED = (("2026-12-21", "indoor-synthetic", "indoor-synthetic-v1"),)
+
+
+def committed_on(path: Path) -> str | None:
+    """The date (YYYY-MM-DD) ``path`` was last committed, or None."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%cd", "--date=format:%Y-%m-%d", "--", path.name],
+                             cwd=path.parent, capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out or None
+
+
+def with_models_of_then(lines: list[str], committed: str | None) -> list[str]:
+    """``lines`` with each model name that has since passed to another model replaced by the name
+    that model has now, for results committed before the change."""
+    import re
+
+    for date, old, new in RENAMED:
+        if committed is not None and committed < date:
+            pattern = re.compile(rf"(?<![\w-]){re.escape(old)}(?![\w.-])")
+            lines = [pattern.sub(new, line) for line in lines]
+    return lines
+
+
 def load(name: str) -> dict | None:
     path = RESULTS / f"{name}.json"
     return json.loads(path.read_text()) if path.is_file() else None
@@ -151,7 +180,7 @@ def main() -> None:
                           ("segment", segment_section)):
         data = load(name)
         if data is not None:
-            part = section(data)
+            part = with_models_of_then(section(data), committed_on(RESULTS / f"{name}.json"))
             # sections come from separate runs, possibly of different versions: say which
             part[1:1] = ["", f"Results file `bench/results/{name}.json`: {provenance(RESULTS / f'{name}.json')}."]
             lines += part

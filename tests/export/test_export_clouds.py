@@ -81,7 +81,7 @@ def test_scannet_submission_layout(labelled, tmp_path):
     label_map.write_text("# custom ids\nchair 99\nceiling=77\n")
     assert run("export", path, "--to", "scannet", "-o", tmp_path / "sub2", "--label-map", label_map).exit_code == 0
     labels = sorted(int(line.split()[1]) for line in (tmp_path / "sub2" / "room.txt").read_text().splitlines())
-    assert labels == [77, 99]
+    assert labels == [14, 77, 99]  # the map's ids for chair and ceiling; the desk keeps its own
 
 
 def test_scannet_files_are_named_for_the_benchmark_script_and_score_only_its_classes(labelled, tmp_path):

@@ -47,7 +47,7 @@ def export(
     to: Annotated[str, typer.Option("--to", help="instances, scannet, s3dis, las, pcd, npz, csv, colored-ply; with --model: onnx or torchscript.")] = "",
     out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder for clouds (default: beside each input); the output file for --model.")] = None,
     model: Annotated[str | None, typer.Option("--model", "-m", help="Export this model's network instead of clouds.")] = None,
-    label_map: Annotated[Path | None, typer.Option("--label-map", help="Class name (or index) -> label id: JSON object or 'NAME ID' lines (scannet ids, s3dis names, las codes).")] = None,
+    label_map: Annotated[Path | None, typer.Option("--label-map", help="Class name (or index) -> label id: JSON object or 'NAME ID' lines (scannet ids, s3dis names, las codes); classes it does not name keep their defaults.")] = None,
     classes: Annotated[Path | None, typer.Option("--classes", help="Class names, one per line (default: the X.icm3d.json beside the input).")] = None,
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields of the inputs: instance=NAME,semantic=NAME.")] = None,
     color_by: Annotated[str, typer.Option("--color-by", help="colored-ply: colour by instance or semantic.")] = "instance",

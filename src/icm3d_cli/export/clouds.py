@@ -12,7 +12,7 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   pairs each file with the ground truth of that name), else ``X`` with whitespace as ``_`` (the
   script splits lines on it). Label ids are NYU40 ids of ScanNet's 18 benchmark classes: by
   class name (and the synthetic indoor classes through their ScanNet-20 mapping), or
-  ``--label-map``; instances of other classes (ceiling, and wall and floor, which the benchmark
+  ``--label-map``'s for the classes it names; instances of other classes (ceiling, and wall and floor, which the benchmark
   does not score) are left out, and label-map ids the benchmark does not score are warned of.
 - ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
   per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
@@ -226,8 +226,8 @@ def scannet_benchmark_ids() -> frozenset[int]:
 
 
 def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None, names_known: bool = True) -> dict[int, int]:
-    """Class index -> ScanNet (NYU40) label id: for the classes of ScanNet's 18 benchmark classes,
-    or every class ``label_map`` names."""
+    """Class index -> ScanNet (NYU40) label id: ``label_map``'s id for the classes it names, else
+    the class's own among ScanNet's 18 benchmark classes (as S3DIS names and LAS codes do)."""
     from icm3d_cli.data.classes import INDOOR_TO_SCANNET20, SCANNET20_CLASSES, SCANNET20_NYU40_IDS
 
     scored = scannet_benchmark_ids()
@@ -238,7 +238,7 @@ def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None,
             value = _lookup(label_map, k, name)
             if value is not None:
                 out[k] = _int(value, f"label map value for {name!r}")
-            continue
+                continue
         target = INDOOR_TO_SCANNET20.get(name, name) if name not in nyu else name
         if target in nyu:
             out[k] = nyu[target]
