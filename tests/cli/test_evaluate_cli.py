@@ -146,6 +146,24 @@ def test_drop_colour_reaches_the_model_evaluation_and_needs_it(dataset, monkeypa
     assert alone.exit_code == 2 and "--drop-colour goes with --model" in alone.stderr
 
 
+def test_rooms_keep_only_those_scans_of_the_data_and_need_it(dataset, monkeypatch):
+    import icm3d_cli.pipeline.models as models_module
+    import icm3d_cli.pipeline.segment as segment_module
+    from tests.pipeline.test_evaluate_model import no_instances, synthetic_model_stand_in
+
+    monkeypatch.setattr(models_module, "open_model", lambda name, device="cpu", **_: synthetic_model_stand_in(name))
+    monkeypatch.setattr(segment_module, "segment_scan", no_instances([]))
+    result = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:3", "--block-workers", "0",
+                                 "--rooms", "synthetic-indoor-9000-00002, synthetic-indoor-9000-00000", "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["data"]["scans"] == ["synthetic-indoor-9000-00000", "synthetic-indoor-9000-00002"]
+    none = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:3", "--block-workers", "0",
+                               "--rooms", "nosuch"])
+    assert none.exit_code == 2 and "no scans to evaluate" in none.stderr
+    alone = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--rooms", "a"])
+    assert alone.exit_code == 2 and "--rooms goes with --model" in alone.stderr
+
+
 def test_a_missing_model_is_named_with_the_option_that_takes_it():
     result = runner.invoke(app, ["evaluate", "--model", "no-such-model", "--data", "synthetic:indoor:1"])
     assert result.exit_code == 4 and "pass --model MODEL_FOLDER" in result.stderr

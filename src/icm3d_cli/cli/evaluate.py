@@ -64,6 +64,7 @@ def evaluate(
     data: Annotated[str | None, typer.Option("--data", help="Dataset spec for --model: synthetic:indoor[:N], scannet:PATH, s3dis:PATH, folder:PATH.")] = None,
     split: Annotated[str, typer.Option("--split", help="With --data: all scans, or the train/val side of the default room split.")] = "all",
     synthetic_seed: Annotated[int, typer.Option("--synthetic-seed", help="With synthetic --data: which generated scans (training uses 0 and 1).")] = 9000,
+    rooms: Annotated[str, typer.Option("--rooms", help="With --data: only these rooms (comma-separated names or prefixes), e.g. scene0006,scene0007, the ScanNet validation rooms of the model cards.")] = "",
     block_workers: Annotated[int | None, typer.Option("--block-workers", help="With --model: helper processes sharing each scan's blocks, as in segment (default: 1 on a CPU with 2+ cores).", show_default=False)] = None,
     drop_colour: Annotated[bool, typer.Option("--drop-colour", help="With --model: segment every scan as if it had no colours (how much the model leans on them).")] = False,
 ) -> None:
@@ -95,7 +96,7 @@ def evaluate(
             count = int(helpers.usable_cores() >= 2) if block_workers is None else block_workers
             workers = helpers.start_for_command(loaded, count, settings.threads or INFERENCE_THREADS)
             try:
-                result = evaluate_model(loaded, data, split, synthetic_seed,
+                result = evaluate_model(loaded, data, split, synthetic_seed, [r.strip() for r in rooms.split(",") if r.strip()] or None,
                                         progress=lambda k, n, name: info(f"[{k}/{n}] {name}"), workers=workers,
                                         drop_colour=drop_colour)
             finally:
@@ -106,6 +107,8 @@ def evaluate(
 
         if drop_colour:
             raise UsageError("--drop-colour goes with --model and --data (it changes what the model sees)")
+        if rooms:
+            raise UsageError("--rooms goes with --model and --data (for files, name the ones to score)")
         if not predictions or not gt:
             raise UsageError("give prediction files and --gt ground-truth files")
         if json_out is not None and str(json_out) != "-":
