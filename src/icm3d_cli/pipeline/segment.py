@@ -288,7 +288,7 @@ def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
     windows = (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
     if windows > MAX_WINDOWS:
         raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
-                         f"{blocks.block_size} m blocks; check its units (--scale 0.001 for millimetres)")
+                         f"{blocks.block_size} m blocks; check its units (millimetres: --scale 0.001, or scale=0.001 in the API)")
 
 
 def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings: dict[str, float],
