@@ -40,6 +40,7 @@ log = logging.getLogger("icm3d")
 
 COLOR_BY = ("none", "instance", "semantic")
 SUMMARY_NAME = "summary.json"
+NOT_RUN = "not run"  # the status of a file a stopped batch never reached
 BATCH_VERSION = 1
 
 
@@ -85,7 +86,8 @@ class BatchOptions:
 
 @dataclass
 class FileResult:
-    """What happened to one input. ``status``: ``ok``, ``skipped`` (outputs existed) or ``failed``."""
+    """What happened to one input. ``status``: ``ok``, ``skipped`` (outputs existed), ``failed``,
+    or ``not run`` (the batch was interrupted before it; a rerun does it)."""
 
     input: Path
     output: Path
@@ -431,6 +433,7 @@ def write_summary(path: Path, model: Model, results: Sequence[FileResult]) -> No
         "num_ok": sum(r.status == "ok" for r in results),
         "num_skipped": sum(r.status == "skipped" for r in results),
         "num_failed": sum(r.status == "failed" for r in results),
+        "num_not_run": sum(r.status == NOT_RUN for r in results),
         "failed": [str(r.input) for r in results if r.status == "failed"],
         "files": [r.row() for r in results],
     }
@@ -474,7 +477,7 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
         if own is not None:
             own.close()
         reporter.close()
-        ordered = [results[j.index] for j in jobs if j.index in results]
+        ordered = [results.get(j.index) or FileResult(j.input, j.ply, NOT_RUN) for j in jobs] if results else []
         if summary is not None and ordered:
             try:
                 write_summary(summary, model, ordered)
