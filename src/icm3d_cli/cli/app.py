@@ -7,9 +7,8 @@ Only typer and rich are imported here; each command imports torch/open3d inside 
 from __future__ import annotations
 
 import os
-from typing import Annotated
-
 import sys
+from typing import Annotated
 
 import typer
 

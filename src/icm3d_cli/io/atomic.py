@@ -45,7 +45,7 @@ def check_writable(path: str | os.PathLike[str], overwrite: bool) -> None:
         raise UsageError("is a folder; name the file to write", path)
     if path.exists() and not overwrite:
         raise OutputExistsError("exists; pass --overwrite to replace it", path)
-    problem = _folder_problem(path.parent if str(path.parent) else Path("."))
+    problem = _folder_problem(path.parent)
     if problem:
         raise UsageError(f"cannot write here: {path.parent} is not a folder" if problem.startswith("exists")
                          else f"cannot write here: {problem}", path)
