@@ -63,12 +63,17 @@ def test_truncated(tmp_path, suffix):
 
 @pytest.mark.parametrize("damage,message", [
     ("half the rows", "declares 500 points but the file holds 250 data rows"),
-    ("cut mid-row", "data rows"),
+    ("cut mid-row", "data row 301 holds 1 values, the header's fields"),
     ("a junk row", "data row 8 holds a value that is not a number"),
     ("a short row", "data row 8 holds 2 values"),
 ])
-def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, message):
-    """Open3D reads an ASCII PCD with missing rows as zeros or uninitialised memory."""
+def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, message, monkeypatch):
+    """Open3D reads an ASCII PCD with missing rows as zeros or uninitialised memory. (Checked in
+    chunks of 64 lines here, as large files are, so damage after the first chunk is found too.)"""
+    import icm3d_cli.io.pcd as pcd
+
+    real = pcd._check_ascii_body
+    monkeypatch.setattr(pcd, "_check_ascii_body", lambda path: real(path, chunk=64))
     scan = make_scan(n=500, extra=False)
     write_scan(tmp_path / "full.pcd", scan, ascii=True)
     text = (tmp_path / "full.pcd").read_text()

@@ -50,36 +50,46 @@ def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
     return entries, offset
 
 
-def _check_ascii_body(path: Path) -> None:
+def _check_ascii_body(path: Path, chunk: int = 100_000) -> None:
     """Open3D reads an ASCII PCD with missing or unparsable rows as if they were there (zeros or
-    whatever memory held), so the rows are counted and parsed here first: a cut-off or corrupt
-    file is refused instead of segmented into nonsense."""
+    whatever memory held), so the rows are counted and parsed here first, ``chunk`` lines at a
+    time (memory stays small for large files): a cut-off or corrupt file is refused instead of
+    segmented into nonsense."""
+    import itertools
+
     with open(path, "rb") as f:
-        header, offset = _pcd_header(f.read(65536))  # a binary file is not read whole here
-    if [v.lower() for v in header.get("DATA", [])] != ["ascii"]:
-        return
-    data = path.read_bytes()
-    try:
-        declared = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
-        width = sum(int(c) for c in header["COUNT"]) if "COUNT" in header else len(header.get("FIELDS", []))
-    except (KeyError, IndexError, ValueError):
-        raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT) and FIELDS/COUNT", path) from None
-    rows = [line.split() for line in data[offset:].decode("ascii", errors="replace").splitlines() if line.strip()]
-    if len(rows) != declared:
-        raise InputError(f"the header declares {declared:,} points but the file holds {len(rows):,} data rows "
+        header, offset = _pcd_header(f.read(65536))  # a binary file is not read on here
+        if [v.lower() for v in header.get("DATA", [])] != ["ascii"]:
+            return
+        try:
+            declared = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
+            width = sum(int(c) for c in header["COUNT"]) if "COUNT" in header else len(header.get("FIELDS", []))
+        except (KeyError, IndexError, ValueError):
+            raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT) and FIELDS/COUNT", path) from None
+        f.seek(offset)
+        rows = 0
+        while raw := list(itertools.islice(f, chunk)):
+            block = [line for line in raw if line.strip()]
+            if not block:
+                continue
+            tokens = b" ".join(block).split()
+            if len(tokens) != len(block) * width:
+                short = next(i for i, line in enumerate(block) if len(line.split()) != width)
+                raise InputError(f"data row {rows + short + 1} holds {len(block[short].split())} values, the "
+                                 f"header's fields {width} (truncated or malformed)", path)
+            try:
+                np.array(tokens).astype(np.float64)
+            except ValueError:
+                bad = next(i for i, line in enumerate(block) if not all(_is_number(v) for v in line.split()))
+                text = block[bad].decode("ascii", errors="replace").strip()[:60]
+                raise InputError(f"data row {rows + bad + 1} holds a value that is not a number: {text!r}", path) from None
+            rows += len(block)
+    if rows != declared:
+        raise InputError(f"the header declares {declared:,} points but the file holds {rows:,} data rows "
                          "(truncated or malformed)", path)
-    short = next((i for i, row in enumerate(rows) if len(row) != width), None)
-    if short is not None:
-        raise InputError(f"data row {short + 1} holds {len(rows[short])} values, the header's fields {width} "
-                         "(truncated or malformed)", path)
-    try:
-        np.array([value for row in rows for value in row], dtype=np.float64)
-    except ValueError:
-        bad = next(i for i, row in enumerate(rows) if not all(_is_number(v) for v in row))
-        raise InputError(f"data row {bad + 1} holds a value that is not a number: {' '.join(rows[bad])[:60]!r}", path) from None
 
 
-def _is_number(text: str) -> bool:
+def _is_number(text: bytes) -> bool:
     try:
         float(text)
     except ValueError:
