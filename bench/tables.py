@@ -59,12 +59,18 @@ RENAMED = (("2026-12-21", "indoor-synthetic", "indoor-synthetic-v1"),)
 
 
 def committed_on(path: Path) -> str | None:
-    """The date (YYYY-MM-DD) ``path`` was last committed, or None."""
+    """The date (YYYY-MM-DD) ``path`` was last committed, or None (also when it has changed since:
+    then it holds a newer run)."""
     import subprocess
 
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args, "--", path.name], cwd=path.parent, capture_output=True, text=True,
+                              timeout=10).stdout.strip()
+
     try:
-        out = subprocess.run(["git", "log", "-1", "--format=%cd", "--date=format:%Y-%m-%d", "--", path.name],
-                             cwd=path.parent, capture_output=True, text=True, timeout=10).stdout.strip()
+        if git("status", "--porcelain"):
+            return None
+        out = git("log", "-1", "--format=%cd", "--date=format:%Y-%m-%d")
     except (OSError, subprocess.SubprocessError):
         return None
     return out or None

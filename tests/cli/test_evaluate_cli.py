@@ -159,7 +159,10 @@ def test_rooms_keep_only_those_scans_of_the_data_and_need_it(dataset, monkeypatc
     assert json.loads(result.stdout)["data"]["scans"] == ["synthetic-indoor-9000-00000", "synthetic-indoor-9000-00002"]
     none = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:3", "--block-workers", "0",
                                "--rooms", "nosuch"])
-    assert none.exit_code == 2 and "no scans to evaluate" in none.stderr
+    assert none.exit_code == 2 and "--rooms nosuch: no room of synthetic:indoor:3" in none.stderr
+    typo = runner.invoke(app, ["evaluate", "--model", "m", "--data", "synthetic:indoor:3", "--block-workers", "0",
+                               "--rooms", "synthetic-indoor-9000-00000,synthetic-indoor-9999"])
+    assert typo.exit_code == 2 and "--rooms synthetic-indoor-9999: no room" in typo.stderr  # not silently left out
     alone = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--rooms", "a"])
     assert alone.exit_code == 2 and "--rooms goes with --model" in alone.stderr
 

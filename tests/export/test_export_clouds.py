@@ -127,6 +127,11 @@ def test_a_corrupt_summary_is_an_input_error_not_silently_lost_class_names(label
     result = run("export", path, "--to", "s3dis", "-o", tmp_path / "sub")
     assert result.exit_code == 3 and "cannot read the summary beside it, room.icm3d.json" in result.stderr
     assert not (tmp_path / "sub" / "room").exists()
+    classes = tmp_path / "classes.txt"
+    classes.write_text("\n".join(INDOOR_CLASSES) + "\n")
+    named = run("export", path, "--to", "s3dis", "-o", tmp_path / "sub", "--classes", classes)
+    assert named.exit_code == 0 and "the class names come from --classes" in named.stderr
+    assert (tmp_path / "sub" / "room" / "Annotations" / "chair_1.txt").is_file()
 
 
 def test_export_without_a_format_says_it_is_required(labelled):

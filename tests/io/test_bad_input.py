@@ -66,6 +66,7 @@ def test_truncated(tmp_path, suffix):
     ("cut mid-row", "data row 301 holds 1 values, the header's fields"),
     ("a junk row", "data row 8 holds a value that is not a number"),
     ("a short row", "data row 8 holds 2 values"),
+    ("rows that make up for each other", "data row 8 holds"),  # as many values in all as the header says
 ])
 def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, message, monkeypatch):
     """Open3D reads an ASCII PCD with missing rows as zeros or uninitialised memory. (Checked in
@@ -81,7 +82,8 @@ def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, mess
     rows = body.splitlines()
     rows = {"half the rows": rows[:250], "cut mid-row": rows[:300] + [rows[300][:5]],
             "a junk row": rows[:7] + ["abc " * len(rows[7].split())] + rows[8:],
-            "a short row": rows[:7] + [" ".join(rows[7].split()[:2])] + rows[8:]}[damage]
+            "a short row": rows[:7] + [" ".join(rows[7].split()[:2])] + rows[8:],
+            "rows that make up for each other": rows[:7] + [" ".join(rows[7].split()[:-1]), rows[8] + " 1"] + rows[9:]}[damage]
     (tmp_path / "bad.pcd").write_text(head + "DATA ascii\n" + "\n".join(rows) + "\n")
     assert message in read_error(tmp_path / "bad.pcd")
     assert read_scan(tmp_path / "full.pcd").num_points == 500

@@ -274,6 +274,8 @@ def test_ctrl_c_during_the_last_validation_saves_last_and_resume_finishes_the_ru
         train(tiny(), run, log=lambda _: None)
     assert json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())["step"] == 6
     assert [v["step"] for v in lines(run, "val")] == [3]
+    with open(run / "metrics.jsonl", "a") as log_file:  # and a line cut off as by a killed run
+        log_file.write('{"kind": "train", "st')
     train(tiny(), run, resume=True, log=lambda _: None)  # only the last validation is left to do
     assert [v["step"] for v in lines(run, "val")] == [3, 6]
     said = []

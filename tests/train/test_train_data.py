@@ -54,3 +54,18 @@ def test_a_mix_in_gives_its_share_of_the_blocks_with_the_training_classes(share)
     assert set(np.unique(semantic).tolist()) <= allowed and (semantic >= 0).any()
     again = dataset[i]
     np.testing.assert_array_equal(sample.features.numpy(), again.features.numpy())
+
+
+def test_check_metres_refuses_millimetres_not_a_large_site_or_a_stray_point():
+    from icm3d_cli.errors import InputError
+    from icm3d_cli.pipeline.train_data import check_metres
+    from icm3d_cli.scan import Scan
+
+    rng = np.random.default_rng(0)
+    room = rng.random((5000, 3)) * [8.0, 6.0, 3.0]
+    stray = room.copy()
+    stray[0] = [5000.0, 0.0, 0.0]  # one reflection far out
+    for fine in (room, stray, room * [40.0, 40.0, 1.0]):  # a room, the same with a stray point, a 320 m site
+        assert check_metres(Scan(xyz=fine.astype(np.float32)), "s").num_points == 5000
+    with pytest.raises(InputError, match="too large for metres"):
+        check_metres(Scan(xyz=(room * 1000.0).astype(np.float32)), "mm")

@@ -139,11 +139,15 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     if summary.is_file():
         try:
             doc = json.loads(summary.read_text(encoding="utf-8"))
+            if not isinstance(doc, dict):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError) as e:  # as evaluate does: its class names would be lost unseen
-            raise InputError(f"cannot read the summary beside it, {summary.name} ({e}); its class names come "
-                             "from there: fix or remove it (then give --classes)", path) from None
-        if not isinstance(doc, dict):
-            raise InputError(f"the summary beside it, {summary.name}, is not a JSON object", path)
+            if classes is None:
+                raise InputError(f"cannot read the summary beside it, {summary.name} ({e}); its class names come "
+                                 "from there: fix or remove it, or give --classes", path) from None
+            log.warning("%s: cannot read the summary beside it, %s (%s); the class names come from --classes",
+                        path, summary.name, e)
+            doc = {}
     if names is None:
         found = doc.get("classes")
         names = [str(n) for n in found] if isinstance(found, list) and found else None
@@ -474,14 +478,22 @@ def source_las_colours(path: Path, rgb: np.ndarray) -> np.ndarray | None:
 
     try:
         with laspy.open(str(path)) as reader:
-            points = reader.read_points(reader.header.point_count)
-        names = set(points.point_format.dimension_names)
-        if not {"red", "green", "blue"} <= names:
-            return None
-        rgb16 = np.stack([np.asarray(points[c], dtype=np.uint16) for c in ("red", "green", "blue")], axis=1)
+            if not {"red", "green", "blue"} <= set(reader.header.point_format.dimension_names):
+                return None
+            if reader.header.point_count != len(rgb):
+                return None
+            rgb16 = np.empty(rgb.shape, np.uint16)
+            start = 0
+            for points in reader.chunk_iterator(1_000_000):  # not the whole file in memory at once
+                stop = start + len(points)
+                rgb16[start:stop] = np.stack([np.asarray(points[c]) for c in ("red", "green", "blue")], axis=1)
+                start = stop
     except Exception:  # noqa: BLE001 (laspy raises many types; then the 8-bit colours it is)
         return None
-    return rgb16 if rgb16.shape == rgb.shape and np.array_equal(to_uint8_colours(rgb16), rgb) else None
+    if start != len(rgb):
+        return None
+    # the 16-bit values reduce to the 8-bit ones as reading does (scaled down unless all fit 8 bits)
+    return rgb16 if np.array_equal(to_uint8_colours(rgb16), rgb) else None
 
 
 LAS_OWN = {"x", "y", "z", "red", "green", "blue", "instance", "semantic", "score"}

@@ -45,10 +45,11 @@ def check_writable(path: str | os.PathLike[str], overwrite: bool) -> None:
         raise UsageError("is a folder; name the file to write", path)
     if path.exists() and not overwrite:
         raise OutputExistsError("exists; pass --overwrite to replace it", path)
+    if path.parent.exists() and not path.parent.is_dir():
+        raise UsageError(f"cannot write here: {path.parent} is not a folder", path)
     problem = _folder_problem(path.parent)
     if problem:
-        raise UsageError(f"cannot write here: {path.parent} is not a folder" if problem.startswith("exists")
-                         else f"cannot write here: {problem}", path)
+        raise UsageError(f"cannot write here: {problem}", path)
 
 
 @contextmanager

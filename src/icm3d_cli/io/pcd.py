@@ -69,24 +69,34 @@ def _check_ascii_body(path: Path, chunk: int = 100_000) -> None:
         f.seek(offset)
         rows = 0
         while raw := list(itertools.islice(f, chunk)):
-            block = [line for line in raw if line.strip()]
-            if not block:
-                continue
-            tokens = b" ".join(block).split()
-            if len(tokens) != len(block) * width:
-                short = next(i for i, line in enumerate(block) if len(line.split()) != width)
-                raise InputError(f"data row {rows + short + 1} holds {len(block[short].split())} values, the "
+            text = b"".join(raw)
+            counts = _values_per_line(text)
+            counts = counts[counts > 0]  # blank lines are no rows
+            wrong = np.flatnonzero(counts != width)
+            if len(wrong):
+                raise InputError(f"data row {rows + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, the "
                                  f"header's fields {width} (truncated or malformed)", path)
             try:
-                np.array(tokens).astype(np.float64)
+                np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")  # C parser
             except ValueError:
+                block = [line for line in raw if line.strip()]
                 bad = next(i for i, line in enumerate(block) if not all(_is_number(v) for v in line.split()))
-                text = block[bad].decode("ascii", errors="replace").strip()[:60]
-                raise InputError(f"data row {rows + bad + 1} holds a value that is not a number: {text!r}", path) from None
-            rows += len(block)
+                shown = block[bad].decode("ascii", errors="replace").strip()[:60]
+                raise InputError(f"data row {rows + bad + 1} holds a value that is not a number: {shown!r}", path) from None
+            rows += len(counts)
     if rows != declared:
         raise InputError(f"the header declares {declared:,} points but the file holds {rows:,} data rows "
                          "(truncated or malformed)", path)
+
+
+def _values_per_line(text: bytes) -> np.ndarray:
+    """Whitespace-separated values on each line of ``text`` (``\\n`` ends a line), counted at once."""
+    data = np.frombuffer(text, np.uint8)
+    newline = data == ord("\n")
+    blank = newline | np.isin(data, np.frombuffer(b" \t\r\v\f", np.uint8))
+    starts = ~blank & np.concatenate(([True], blank[:-1]))  # the first byte of each value
+    line = np.cumsum(newline) - newline  # each byte's line (a newline ends its own)
+    return np.bincount(line[starts], minlength=int(newline.sum()) + 1)
 
 
 def _is_number(text: bytes) -> bool:

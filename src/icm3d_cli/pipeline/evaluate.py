@@ -179,6 +179,11 @@ def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9
     if split != "all":
         train, val = split_by_room(data, DataConfig().val_fraction, RunConfig().seed)
         data = val if split == "val" else train
+    missing = [r for r in rooms or () if not data.scenes_in([r])]
+    if missing:
+        known = sorted({s.room for s in data.scenes})
+        shown = ", ".join(known[:8]) + (", ..." if len(known) > 8 else "")
+        raise UsageError(f"--rooms {', '.join(missing)}: no room of {spec} is named so or starts so (its rooms: {shown})")
     scenes = data.scenes_in(rooms or ())
     if not scenes:
         raise UsageError(f"--data {spec}: no scans to evaluate")

@@ -153,11 +153,22 @@ def _append_jsonl(path: Path, record: dict[str, Any]) -> None:
 
 
 def _truncate_log(path: Path, step: int) -> None:
-    """On resume, drop log lines from beyond the checkpoint (they will be produced again)."""
+    """On resume, drop log lines from beyond the checkpoint (they will be produced again), and a
+    line cut off by a killed run (it was not written whole)."""
     if not path.exists():
         return
-    keep = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    records = [(ln, _record(ln)) for ln in path.read_text(encoding="utf-8").splitlines()]
+    keep = [ln for ln, record in records if record is not None and record.get("step", 0) <= step]
     path.write_text("".join(ln + "\n" for ln in keep), encoding="utf-8")
+
+
+def _record(line: str) -> dict[str, Any] | None:
+    """One ``metrics.jsonl`` line as a dict; None for a blank, cut-off or foreign line."""
+    try:
+        record = json.loads(line)
+    except ValueError:
+        return None
+    return record if isinstance(record, dict) else None
 
 
 def validation_line(val, names: list[str]) -> str:
@@ -172,14 +183,8 @@ def _has_validation_at(path: Path, step: int) -> bool:
     """Whether ``metrics.jsonl`` records a validation at ``step`` (a finished run's last one)."""
     if not path.is_file():
         return False
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            record = json.loads(line)
-        except ValueError:
-            continue
-        if record.get("kind") == "val" and record.get("step") == step:
-            return True
-    return False
+    records = (_record(line) or {} for line in path.read_text(encoding="utf-8").splitlines())
+    return any(r.get("kind") == "val" and r.get("step") == step for r in records)
 
 
 def _stop_workers(batches: object) -> None:

@@ -48,16 +48,24 @@ def mixed_in_scan(scan: Scan, stuff: frozenset[str], stuff_as_instances: bool, c
     return remap_classes(scan, class_mapping(scan.class_names, class_names), class_names)
 
 
-def check_metres(scan: Scan, name: str) -> Scan:
-    """``scan``, refused when it is too wide for metres (a millimetre scan would train on blocks of
-    a few points, silently): training has no ``--scale``, so the fix is to rescale the file."""
-    from icm3d_cli.pipeline.segment import UNIT_EXTENT, finite_extent
+TRAIN_UNIT_EXTENT = 2000.0  # units: a training scan wider than this (robustly) is refused as a units mistake
 
-    extent = finite_extent(scan.xyz)
-    if extent is not None and float(extent.max()) > UNIT_EXTENT:
+
+def check_metres(scan: Scan, name: str) -> Scan:
+    """``scan``, refused when even without its 0.1 % most outlying points it spans more than
+    2,000 units (a millimetre room is 5,000 or more; a metres scan of that size is no room or
+    tabletop, and would train on blocks of a few points, silently). Training has no ``--scale``,
+    so the fix is to rescale the file, or to cut a large site into smaller files."""
+    xyz = scan.xyz[np.isfinite(scan.xyz).all(axis=1)]
+    if len(xyz) < 2:
+        return scan
+    low, high = np.percentile(xyz.astype(np.float64), [0.1, 99.9], axis=0)
+    extent = high - low
+    if float(extent.max()) > TRAIN_UNIT_EXTENT:
         size = " x ".join(f"{e:,.0f}" for e in extent)
-        raise InputError(f"the scan spans {size} units, too large for metres (training reads metres): rescale the "
-                         f"file, e.g. icm3d convert SCAN.ply SCAN_m.ply --scale 0.001 for millimetres", scan.source or name)
+        raise InputError(f"the scan spans {size} units (its 0.1 % most outlying points aside), too large for "
+                         f"metres (training reads metres): rescale the file, e.g. icm3d convert SCAN.ply SCAN_m.ply "
+                         f"--scale 0.001 for millimetres, or cut a site this large into smaller files", scan.source or name)
     return scan
 
 
