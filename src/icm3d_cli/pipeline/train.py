@@ -302,6 +302,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     finished = resume and state.step >= o.steps and _has_validation_at(metrics_path, state.step)
     if finished:
         log(f"the run had already ended at step {state.step} (pass a larger --steps to go on)")
+        if dist.world > 1:
+            torch.distributed.destroy_process_group()
         return state
     t_start = time.perf_counter() - state.seconds
     t_log, since_log = time.perf_counter(), 0
@@ -309,8 +311,11 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     batches = iter(loader)
     interrupted, failure = False, None
     try:
-        if dist.main and config.run.init_from and not resume:
-            run_validation()  # the starting model's figures: `best` is never worse than the start
+        if config.run.init_from and not resume:
+            if dist.main:
+                run_validation()  # the starting model's figures: `best` is never worse than the start
+            if dist.world > 1 and config.validation.every > 0:
+                torch.distributed.barrier()  # as after every validation: the ranks start together
         for step, batch in zip(range(state.step, o.steps), batches):
             if isinstance(batch, ScanFailure):
                 raise batch.error
