@@ -396,8 +396,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     codes = las_codes(cloud.class_names, label_map)
     header = laspy.LasHeader(point_format=7, version="1.4")
     xyz = scan.xyz.astype(np.float64)
-    found = source_las_header(cloud)
-    source = found[1] if found is not None else None
+    source_path, source = source_las_header(cloud) or (None, None)
     if source is not None:  # the scan came from this LAS file: its grid and coordinate system
         header.offsets, header.scales = np.asarray(source.offsets), np.asarray(source.scales)
         crs = [v for v in list(source.vlrs) + list(getattr(source, "evlrs", None) or []) if type(v).__name__ in LAS_CRS_RECORDS]
@@ -419,7 +418,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     for name, values in {**standard, **extra}.items():
         las[name] = values
     if scan.rgb is not None:
-        rgb16 = source_las_colours(found[0], scan.rgb) if found is not None else None
+        rgb16 = source_las_colours(source_path, scan.rgb) if source_path is not None else None
         if rgb16 is None:
             rgb16 = scan.rgb.astype(np.uint16) * 257
         las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]

@@ -22,13 +22,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from icm3d_cli.config import TrainConfig, to_toml
 from icm3d_cli.errors import Icm3dError, UsageError
 from icm3d_cli.pipeline.checkpoints import find_checkpoint, load_training_state, save_checkpoint
+
+if TYPE_CHECKING:
+    from icm3d_cli.data.datasets import Dataset
 
 Log = Callable[[str], None]
 
@@ -171,7 +174,7 @@ def _record(line: str) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
-def validation_line(val, names: list[str]) -> str:
+def validation_line(val: "Dataset", names: list[str]) -> str:
     """The log line naming what validation scores: the scans (a few), and how many of the held-out
     ones ``validation.max_scans`` left out."""
     shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
