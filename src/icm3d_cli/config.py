@@ -20,6 +20,7 @@ from icm3d_cli.data.blocks import AugmentConfig, BlockConfig
 from icm3d_cli.errors import UsageError
 from icm3d_cli.model.config import ModelConfig, from_plain, to_plain
 from icm3d_cli.model.losses import LossWeights
+from icm3d_cli.resources import shipped_folder
 
 
 @dataclass(frozen=True)
@@ -154,24 +155,26 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def shipped_configs_dir() -> Path:
-    """``configs/`` of this checkout (src layout: two levels above this module)."""
-    return Path(__file__).resolve().parents[2] / "configs"
+    """The shipped ``configs/`` (the installed package's, else this checkout's)."""
+    return shipped_folder("configs")
 
 
-def config_path(given: Path) -> Path:
+def config_path(given: str | Path) -> Path:
     """The file ``-c`` names: a path as given, else one of the shipped configs, by name
     (``tiny-test``, ``tiny-test.toml``) or by its path in the checkout (``configs/tiny-test.toml``),
-    so the documented commands work from any folder."""
-    given = Path(given).expanduser()
-    if given.is_file() or given.is_absolute():
-        return given
+    so the documented commands work from any folder. A name written as a path to here
+    (``./tiny-test.toml``) means that file only."""
+    text = str(given)
+    path = Path(text).expanduser()
+    if path.is_file() or path.is_absolute() or text.startswith(("./", "../", "~", ".\\", "..\\")):
+        return path
     shipped = shipped_configs_dir()
-    parts = given.parts[1:] if given.parts[:1] == ("configs",) else given.parts
+    parts = path.parts[1:] if path.parts[:1] == ("configs",) else path.parts
     if len(parts) == 1:
         name = parts[0] if parts[0].endswith(".toml") else parts[0] + ".toml"
         if (shipped / name).is_file():
             return shipped / name
-    return given
+    return path
 
 
 def shipped_config_names() -> list[str]:
@@ -179,7 +182,7 @@ def shipped_config_names() -> list[str]:
     return sorted(p.stem for p in root.glob("*.toml")) if root.is_dir() else []
 
 
-def load_toml(path: Path) -> dict[str, Any]:
+def load_toml(path: str | Path) -> dict[str, Any]:
     path = config_path(path)
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
@@ -218,7 +221,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return out
 
 
-def resolve_config(config_file: Path | None, overrides: list[str]) -> TrainConfig:
+def resolve_config(config_file: str | Path | None, overrides: list[str]) -> TrainConfig:
     """Defaults, then the file, then ``--set`` overrides, validated."""
     data = load_toml(config_file) if config_file else {}
     return TrainConfig.from_dict(apply_overrides(data, overrides))

@@ -18,7 +18,7 @@ def train(
     out: Annotated[Path, typer.Option("-o", "--out", help="Run folder: config.toml, metrics.jsonl, curves.png, checkpoints/{last,best}.")] = Path("runs/train"),
     val: Annotated[str | None, typer.Option("--val", help="Validation data spec (default: rooms held out of --data).")] = None,
     mix: Annotated[str | None, typer.Option("--mix", help="A second training data spec mixed in (data.mix; data.mix_share of the blocks, default half), its classes moved onto those of --data.")] = None,
-    config: Annotated[Path | None, typer.Option("-c", "--config", help="TOML config: a file, or a shipped config by name (tiny-test, indoor-synthetic, ... in configs/); --set and the options here override it.")] = None,
+    config: Annotated[str | None, typer.Option("-c", "--config", help="TOML config: a file, or a shipped config by name (tiny-test, indoor-synthetic, ... in configs/); --set and the options here override it.")] = None,
     overrides: Annotated[list[str] | None, typer.Option("--set", help="Override any config key: --set optim.lr=3e-4 (repeatable).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from checkpoints/last.")] = False,
     steps: Annotated[int | None, typer.Option("--steps", help="Total optimisation steps (optim.steps).")] = None,
@@ -61,7 +61,7 @@ def train(
         if workers is not None:
             sets.append(f"run.workers={workers}")
         if resume and config is None and not overrides and (out / "config.toml").exists():
-            config = out / "config.toml"
+            config = str(out / "config.toml")
         cfg = resolve_config(config, sets)
         if epochs is not None:
             from icm3d_cli.data.datasets import open_dataset

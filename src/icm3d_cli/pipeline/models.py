@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from icm3d_cli.errors import ModelError, UsageError
+from icm3d_cli.resources import shipped_folder
 
 if TYPE_CHECKING:
     import torch
@@ -22,8 +23,8 @@ MODELS_ENV = "ICM3D_MODELS"
 
 
 def shipped_models_dir() -> Path:
-    """``models/`` of this checkout (src layout: three levels above this package)."""
-    return Path(__file__).resolve().parents[3] / "models"
+    """The shipped ``models/`` (the installed package's, else this checkout's)."""
+    return shipped_folder("models")
 
 
 def shipped_model_names() -> list[str]:
