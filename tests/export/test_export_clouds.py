@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from icm3d_cli.cli.app import app
 from icm3d_cli.data.classes import INDOOR_CLASSES
-from icm3d_cli.io import write_scan
+from icm3d_cli.io import read_scan, write_scan
 from icm3d_cli.scan import Scan, Segmentation
 
 runner = CliRunner()
@@ -262,6 +262,12 @@ def test_pcd_npz_csv_and_colored_ply_read_back(labelled, tmp_path):
     pcd = o3d.t.io.read_point_cloud(str(tmp_path / "o" / "room.pcd"))
     assert np.allclose(pcd.point.positions.numpy(), scan.xyz)
     assert np.array_equal(pcd.point.instance.numpy().ravel(), seg.instance)
+    header = (tmp_path / "o" / "room.pcd").read_bytes()[:400].decode("ascii", "replace").splitlines()
+    fields = next(h.split()[1:] for h in header if h.startswith("FIELDS"))
+    types = next(h.split()[1:] for h in header if h.startswith("TYPE"))
+    assert types[fields.index("label")] == "U" and types[fields.index("instance")] == "I"  # PCL's uint32 label
+    assert np.array_equal(pcd.point.label.numpy().ravel(), seg.instance)
+    assert np.array_equal(read_scan(tmp_path / "o" / "room.pcd").semantic, seg.semantic)  # semantic, not label, read back
     npz = np.load(tmp_path / "o" / "room.npz")
     assert np.array_equal(npz["instance"], seg.instance) and np.array_equal(npz["semantic"], seg.semantic)
     assert npz["class_names"].tolist() == list(INDOOR_CLASSES)  # from the summary: the file evaluates alone

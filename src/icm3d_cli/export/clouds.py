@@ -33,7 +33,10 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 No export replaces the file it reads, nor the scan that file was segmented from (the summary's
 ``input_path`` and ``input``: ``X.las`` segmented beside itself would otherwise be replaced by
 its ``--to las`` export), not even with ``--overwrite``, wherever the export runs from.
-- ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them.
+- ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them; the PCD also has ``label``
+  (uint32, ``U 4``: the instance id, 0 for none), the field PCL's ``PointXYZL`` and
+  ``PointXYZRGBL`` read (PCL matches a field by name and type, so the int32 ``instance`` alone
+  would reach it as 0), unless the cloud already has a ``label`` of its own.
 - ``csv``: a header line and one comma-separated row per point, every field.
 - ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
   the input colours kept as ``input_red/green/blue``.
@@ -563,6 +566,8 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
         scan = coloured_scan(scan, seg, color_by)
     else:
         path = out / f"{cloud.name}.{fmt}"
+    if fmt == "pcd" and "label" not in scan.extra:
+        scan.extra = {**scan.extra, "label": np.maximum(seg.instance, 0).astype(np.uint32)}
     cloud.check_target(path, overwrite)
     return write_scan(path, scan, seg, overwrite=overwrite)
 
