@@ -174,6 +174,11 @@ def test_las_with_classification_and_instance_extra_bytes(labelled, tmp_path):
     assert run("export", path, "--to", "las", "-o", tmp_path / "m", "--label-map", label_map).exit_code == 0
     las = laspy.read(str(tmp_path / "m" / "room.las"))
     assert set(np.unique(np.asarray(las.classification)[seg.instance == 1])) == {10, 11}  # stray desk votes
+    assert run("export", path, "--to", "laz", "-o", tmp_path / "z", "--label-map", label_map).exit_code == 0
+    laz = laspy.read(str(tmp_path / "z" / "room.laz"))
+    assert laz.header.are_points_compressed and (tmp_path / "z" / "room.laz").stat().st_size < (tmp_path / "m" / "room.las").stat().st_size
+    for name in ("X", "Y", "Z", "classification", "instance", "semantic", "score", "red"):
+        assert np.array_equal(np.asarray(laz[name]), np.asarray(las[name])), name
 
 
 

@@ -44,7 +44,7 @@ def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: 
 
 def export(
     inputs: Annotated[list[str] | None, typer.Argument(help="Labelled clouds (segment's X.icm3d.ply, or any file with instance labels), or folders of them.", show_default=False)] = None,
-    to: Annotated[str, typer.Option("--to", help="instances, scannet, s3dis, las, pcd, npz, csv, colored-ply; with --model: onnx or torchscript.")] = "",
+    to: Annotated[str, typer.Option("--to", help="instances, scannet, s3dis, las, laz, pcd, npz, csv, colored-ply; with --model: onnx or torchscript.")] = "",
     out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder for clouds (default: beside each input); the output file for --model.")] = None,
     model: Annotated[str | None, typer.Option("--model", "-m", help="Export this model's network instead of clouds.")] = None,
     label_map: Annotated[Path | None, typer.Option("--label-map", help="Class name (or index) -> label id: JSON object or 'NAME ID' lines (scannet ids, s3dis names, las codes); classes it does not name keep their defaults.")] = None,

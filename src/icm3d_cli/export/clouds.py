@@ -19,7 +19,7 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   ``--label-map``); as in S3DIS, where loaders rebuild a room from its annotations, every point
   lies in one: the points of no instance in one file per predicted class after the instances
   (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``.
-- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb). A scan segmented from a LAS/LAZ file that is
+- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb); ``laz``: the same as ``X.laz``, compressed. A scan segmented from a LAS/LAZ file that is
   still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
   keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
   the cloud's extent. Classification from
@@ -62,7 +62,7 @@ from icm3d_cli.scan import Scan, Segmentation
 
 log = logging.getLogger("icm3d")
 
-FORMATS = ("instances", "scannet", "s3dis", "las", "pcd", "npz", "csv", "colored-ply")
+FORMATS = ("instances", "scannet", "s3dis", "las", "laz", "pcd", "npz", "csv", "colored-ply")
 LAS_UNCLASSIFIED = 1
 LAS_USER_BASE = 64
 
@@ -385,12 +385,16 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
     return main
 
 
-def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
+def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None,
+              suffix: str = "las") -> Path:
+    """``X.las``, or ``X.laz`` (``suffix="laz"``: the same points, compressed by lazrs)."""
     try:
         import laspy
     except ImportError:
-        raise UsageError("LAS export needs laspy: install the extra with  pip install 'icm3d[las]'") from None
-    path = out / f"{cloud.name}.las"
+        raise UsageError(f"{suffix.upper()} export needs laspy: install the extra with  pip install 'icm3d[las]'") from None
+    if suffix == "laz" and not laspy.LazBackend.detect_available():
+        raise UsageError("LAZ export needs a LAZ backend: install the extra with  pip install 'icm3d[las]' (lazrs)")
+    path = out / f"{cloud.name}.{suffix}"
     cloud.check_target(path, overwrite)
     scan = cloud.scan
     finite = scan.finite_mask()
@@ -583,8 +587,8 @@ def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
         return Exported(write_instances(cloud, out, overwrite), every)
     if to == "s3dis":
         return Exported(write_s3dis(cloud, out, overwrite, label_map), every)
-    if to == "las":
-        return Exported(write_las(cloud, out, overwrite, label_map), every)
+    if to in ("las", "laz"):
+        return Exported(write_las(cloud, out, overwrite, label_map, to), every)
     if to == "csv":
         return Exported(write_csv(cloud, out, overwrite), every)
     if to in ("pcd", "npz", "colored-ply"):
