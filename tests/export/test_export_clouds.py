@@ -202,6 +202,7 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     src.return_number = 1 + np.arange(n) % 3
     src.classification = (np.arange(n) % 5).astype(np.uint8)
     src.reflect = rng.random(n).astype(np.float32)
+    src.scan_angle_rank = (np.arange(n) % 61 - 30).astype(np.int8)  # whole degrees (formats 0-5)
     colours = rng.integers(0, 65536, (n, 3)).astype(np.uint16)  # 16-bit: the labelled PLY holds 8
     src.red, src.green, src.blue = colours.T
     scan_path = tmp_path / "site.las"
@@ -228,6 +229,8 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     for name in ("intensity", "gps_time", "return_number", "reflect"):
         assert np.array_equal(np.asarray(las[name]), np.asarray(src[name])), name
     assert np.array_equal(np.asarray(las.input_classification), np.asarray(src.classification))
+    assert np.array_equal(np.asarray(las.scan_angle), np.rint(np.asarray(src.scan_angle_rank) / 0.006))  # 0.006 deg steps
+    assert not any("scan_angle" in d for d in las.point_format.extra_dimension_names)  # format 7's own field
     assert np.array_equal(np.asarray(las.instance), instance)
     # the source's 16-bit colours, not the labelled cloud's 8 bits scaled back up
     assert np.array_equal(np.stack([np.asarray(las[c]) for c in ("red", "green", "blue")], axis=1), colours)

@@ -441,6 +441,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
 
 LAS_CRS_RECORDS = ("WktCoordinateSystemVlr", "GeoKeyDirectoryVlr", "GeoDoubleParamsVlr", "GeoAsciiParamsVlr")
 LAS_FINEST_SCALE = 1e-4
+LAS_SCAN_ANGLE_UNIT = 0.006  # degrees per step of scan_angle in point formats 6-10
 LAS_INT_SPAN = 2**31 - 2
 
 
@@ -510,7 +511,9 @@ def las_fields(cloud: Labelled, point_format) -> tuple[dict[str, np.ndarray], di
     """The input's other fields for a LAS file of ``point_format``: ``(standard, extra)``.
     A field named like a standard dimension (intensity, gps_time, return_number, ...) whose
     values fit it goes there; the others become extra-bytes dimensions of their own type
-    (``classification`` as ``input_classification``: the standard one holds the classes).
+    (``classification`` as ``input_classification``: the standard one holds the classes). A
+    legacy ``scan_angle_rank`` (whole degrees, LAS point formats 0-5) becomes format 6+'s
+    ``scan_angle`` (steps of 0.006 degrees).
     Non-numeric fields are left out."""
     from icm3d_cli.io.fields import output_columns, scalar_columns
 
@@ -521,6 +524,11 @@ def las_fields(cloud: Labelled, point_format) -> tuple[dict[str, np.ndarray], di
         if name in LAS_OWN or values.dtype.kind not in "biuf":
             continue
         values = values.astype(np.uint8) if values.dtype.kind == "b" else values
+        if name == "scan_angle_rank" and "scan_angle" in names and "scan_angle" not in standard:
+            angle = np.rint(values.astype(np.float64) / LAS_SCAN_ANGLE_UNIT)  # whole degrees -> 0.006 degree steps
+            if len(angle) == 0 or np.abs(angle).max() <= np.iinfo(np.int16).max:
+                standard["scan_angle"] = angle.astype(np.int16)
+                continue
         if name in names and name != "classification":
             info = point_format.dimension_by_name(name)
             integral = values.dtype.kind in "iu" or bool(np.all(np.mod(values, 1) == 0))
