@@ -307,3 +307,88 @@ def test_bad_inputs_existing_outputs_and_usage(labelled, tmp_path):
     assert run("export", "--to", "npz").exit_code == 2
     folder = run("export", tmp_path, "--to", "csv", "-o", tmp_path / "f")  # a folder: its *.icm3d.* clouds
     assert folder.exit_code == 0 and (tmp_path / "f" / "room.csv").is_file() and not (tmp_path / "f" / "plain.csv").exists()
+
+
+def test_pcd_is_made_for_pcl_float32_coordinates_and_a_uint32_instance_label(tmp_path):
+    """PCL's point types (and Open3D's legacy reader) take float32 coordinates and a uint32
+    ``label``: a double cloud that float32 keeps within 0.1 mm is written as float32, a ``label``
+    of the input's own is kept as ``input_label``; a georeferenced one stays double, warned."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(4)
+    n = 300
+    instance = (np.arange(n) // 100).astype(np.int32)
+    seg = Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(n, 0.5, np.float32))
+    own_label = rng.integers(0, 5, n).astype(np.int32)
+    room = Scan(xyz=np.round(rng.random((n, 3)) * [6.0, 5.0, 3.0], 3), extra={"label": own_label})
+    write_scan(tmp_path / "room.icm3d.ply", room, seg)
+    result = run("export", tmp_path / "room.icm3d.ply", "--to", "pcd", "-o", tmp_path / "o")
+    assert result.exit_code == 0 and "double precision" not in result.stderr
+    header = (tmp_path / "o" / "room.pcd").read_bytes()[:400].decode("ascii", "replace").splitlines()
+    fields = next(h.split()[1:] for h in header if h.startswith("FIELDS"))
+    types = next(h.split()[1:] for h in header if h.startswith("TYPE"))
+    sizes = next(h.split()[1:] for h in header if h.startswith("SIZE"))
+    assert sizes[:3] == ["4"] * 3 and types[fields.index("label")] == "U" and "input_label" in fields
+    legacy = o3d.io.read_point_cloud(str(tmp_path / "o" / "room.pcd"))  # reads double coordinates as zeros
+    assert np.abs(np.asarray(legacy.points) - room.xyz).max() <= 1e-4
+    back = o3d.t.io.read_point_cloud(str(tmp_path / "o" / "room.pcd"))
+    assert np.array_equal(back.point.label.numpy().ravel(), instance)
+    assert np.array_equal(back.point.input_label.numpy().ravel(), own_label)
+
+    site = Scan(xyz=rng.random((n, 3)) * 10 + [512345.678, 5412349.886, 300.0])  # UTM: float32 is 0.5 m apart
+    write_scan(tmp_path / "site.icm3d.ply", site, seg)
+    result = run("export", tmp_path / "site.icm3d.ply", "--to", "pcd", "-o", tmp_path / "o")
+    assert result.exit_code == 0 and "need double precision" in result.stderr
+    back = o3d.t.io.read_point_cloud(str(tmp_path / "o" / "site.pcd"))
+    assert np.array_equal(back.point.positions.numpy(), site.xyz)
+
+
+def test_no_s3dis_annotation_holds_a_single_point():
+    """np.loadtxt reads a one-line file as a 1-D row, which the usual S3DIS collect script cannot
+    stack: one-point parts join the clutter (or a clutter of their own), a last one the largest."""
+    from icm3d_cli.export.clouds import without_single_points
+
+    def masks(*members):
+        return [np.isin(np.arange(10), m) for m in members]
+
+    table, chair, door, stray, clutter = masks([0, 1, 2], [3, 4], [5], [6], [7, 8])
+    out = without_single_points([(4, table), (7, chair), (2, door), (9, stray), (-1, clutter)])
+    assert [(c, np.flatnonzero(m).tolist()) for c, m in out] == [(4, [0, 1, 2]), (7, [3, 4]), (-1, [5, 6, 7, 8])]
+    out = without_single_points([(4, table), (2, door), (9, stray)])  # no clutter: the lone points make one
+    assert [(c, np.flatnonzero(m).tolist()) for c, m in out] == [(4, [0, 1, 2]), (-1, [5, 6])]
+    out = without_single_points([(4, table), (7, chair), (2, door)])  # one lone point: the largest part
+    assert [(c, np.flatnonzero(m).tolist()) for c, m in out] == [(4, [0, 1, 2, 5]), (7, [3, 4])]
+    assert len(without_single_points([(2, door)])) == 1  # a one-point scan stays as it is
+    parts = [(4, table), (7, chair)]
+    assert without_single_points(parts) is parts
+
+
+def test_s3dis_export_of_stray_points_reads_back_with_loadtxt(labelled, tmp_path):
+    path, scan, seg = labelled
+    instance = seg.instance.copy()
+    semantic = seg.semantic.copy()
+    semantic[[0, 1]] = [CEILING, DESK]  # two points of no instance, each the only one of its class
+    write_scan(tmp_path / "stray.icm3d.ply", scan, Segmentation(instance, semantic, seg.score))
+    (tmp_path / "stray.icm3d.json").write_text(json.dumps({"classes": list(INDOOR_CLASSES)}))
+    assert run("export", tmp_path / "stray.icm3d.ply", "--to", "s3dis", "-o", tmp_path / "o").exit_code == 0
+    files = sorted((tmp_path / "o" / "stray" / "Annotations").iterdir())
+    tables = [np.loadtxt(f) for f in files]
+    assert all(t.ndim == 2 for t in tables), [f.name for f, t in zip(files, tables) if t.ndim != 2]
+    assert sum(len(t) for t in tables) == scan.num_points
+
+
+def test_instance_scores_are_the_summarys_and_unscored_labels_are_sure(labelled, tmp_path):
+    path, scan, seg = labelled
+    rows = [{"id": 1, "score": 0.900707, "num_points": 150}, {"id": 2, "score": 0.7, "num_points": 3}]  # 2: not its count
+    (tmp_path / "room.icm3d.json").write_text(json.dumps({"classes": list(INDOOR_CLASSES), "instances": rows}))
+    assert run("export", path, "--to", "instances", "-o", tmp_path / "out").exit_code == 0
+    index = json.loads((tmp_path / "out" / "room.instances" / "index.json").read_text())
+    assert [r["score"] for r in index["instances"]] == [0.900707, round(float(np.float32(0.7)), 6), 0.5]
+    truth = tmp_path / "truth.ply"  # ground truth: labels without scores
+    write_scan(truth, Scan(xyz=scan.xyz, instance=seg.instance, semantic=seg.semantic))
+    assert run("export", truth, "--to", "scannet", "-o", tmp_path / "sn", "--classes", _classes(tmp_path)).exit_code == 0
+    lines = (tmp_path / "sn" / "truth.txt").read_text().splitlines()
+    assert lines and all(line.split()[2] == "1.000000" for line in lines)
+    assert run("export", truth, "--to", "instances", "-o", tmp_path / "ti").exit_code == 0
+    index = json.loads((tmp_path / "ti" / "truth.instances" / "index.json").read_text())
+    assert [r["score"] for r in index["instances"]] == [None, None, None]

@@ -14,11 +14,14 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   class name (and the synthetic indoor classes through their ScanNet-20 mapping), or
   ``--label-map``'s for the classes it names; instances of other classes (ceiling, and wall and floor, which the benchmark
   does not score) are left out, and label-map ids the benchmark does not score are warned of.
+  The confidence is the summary's instance score, else the mean of its points' scores, else 1
+  (labels without scores, such as ground truth).
 - ``s3dis``: ``X/X.txt`` (every point: ``x y z r g b``) and ``X/Annotations/<class>_<k>.txt``
   per instance (S3DIS names: the class name, or its S3DIS mapping for the synthetic classes, or
   ``--label-map``); as in S3DIS, where loaders rebuild a room from its annotations, every point
   lies in one: the points of no instance in one file per predicted class after the instances
-  (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``.
+  (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``;
+  no file holds a single point (:func:`without_single_points`).
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb); ``laz``: the same as ``X.laz``, compressed. A scan segmented from a LAS/LAZ file that is
   still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
   keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
@@ -33,10 +36,12 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 No export replaces the file it reads, nor the scan that file was segmented from (the summary's
 ``input_path`` and ``input``: ``X.las`` segmented beside itself would otherwise be replaced by
 its ``--to las`` export), not even with ``--overwrite``, wherever the export runs from.
-- ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them; the PCD also has ``label``
-  (uint32, ``U 4``: the instance id, 0 for none), the field PCL's ``PointXYZL`` and
-  ``PointXYZRGBL`` read (PCL matches a field by name and type, so the int32 ``instance`` alone
-  would reach it as 0), unless the cloud already has a ``label`` of its own.
+- ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them. The PCD is made for PCL
+  (:func:`pcl_ready`): ``label`` (uint32, ``U 4``: the instance id, 0 for none) is the field
+  PCL's ``PointXYZL`` and ``PointXYZRGBL`` read (PCL matches a field by name and type, so the
+  int32 ``instance`` alone reaches it as nothing; a ``label`` of the cloud's own is kept as
+  ``input_label``), and coordinates are float32 unless that would move a point by more than
+  0.1 mm (PCL and Open3D's legacy reader read double coordinates as zeros; warned).
 - ``csv``: a header line and one comma-separated row per point, every field.
 - ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
   the input colours kept as ``input_red/green/blue``.
@@ -51,7 +56,7 @@ import json
 import logging
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +95,10 @@ class Labelled:
     protected: tuple[Path, ...] = ()
     # False when no class list was found and the names are placeholders (class_0, class_1, ...)
     names_known: bool = True
+    # False when the file has no per-point score (ground truth, another tool's labels)
+    scored: bool = True
+    # the summary's score of each instance, by id, with its point count: the figures segment printed
+    summary_scores: Mapping[int, tuple[float, int]] = field(default_factory=dict)
 
     def check_target(self, path: Path, overwrite: bool) -> None:
         """Refuse ``path`` if it is one of :attr:`protected` (whatever ``overwrite``), else if it
@@ -106,6 +115,14 @@ class Labelled:
 
     def class_name(self, k: int) -> str:
         return self.class_names[k] if 0 <= k < len(self.class_names) else f"class_{k}"
+
+    def instance_score(self, k: int, mask: np.ndarray) -> float | None:
+        """Instance ``k``'s score: the summary's where it lists ``k`` with as many points (the same
+        rounding as there), else the mean of its points' scores; None if the file has none."""
+        found = self.summary_scores.get(k)
+        if found is not None and found[1] == int(np.count_nonzero(mask)):
+            return found[0]
+        return float(self.score[mask].astype(np.float64).mean()) if self.scored else None
 
     def instance_class(self, mask: np.ndarray) -> int:
         """The most frequent class >= 0 of the points in ``mask`` (ties: the lower), -1 if none."""
@@ -135,7 +152,8 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
         raise InputError("has no instance labels (an 'instance' field; name another with --fields instance=NAME)", path)
     semantic = scan.semantic if scan.semantic is not None else np.full(scan.num_points, -1, np.int32)
     score = scan.extra.get("score")
-    score = np.zeros(scan.num_points, np.float32) if score is None or score.ndim != 1 else score.astype(np.float32)
+    scored = score is not None and score.ndim == 1
+    score = score.astype(np.float32) if scored else np.zeros(scan.num_points, np.float32)
     names = classes
     doc: dict = {}
     summary = path.with_name(base_name(path) + ".icm3d.json")
@@ -161,7 +179,20 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
         top = int(semantic.max(initial=-1))
         names = [f"class_{k}" for k in range(top + 1)]
     protected = source_files(path, doc.get("input"), doc.get("input_path"))
-    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), protected, names_known=known)
+    return Labelled(scan, scan.instance, semantic, score, names, base_name(path), protected, names_known=known,
+                    scored=scored, summary_scores=summary_scores(doc))
+
+
+def summary_scores(doc: Mapping) -> dict[int, tuple[float, int]]:
+    """``{id: (score, num_points)}`` of a segment summary's instances (entries that lack them skipped)."""
+    out: dict[int, tuple[float, int]] = {}
+    rows = doc.get("instances")
+    for row in rows if isinstance(rows, list) else []:
+        try:
+            out[int(row["id"])] = (float(row["score"]), int(row["num_points"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
 
 
 def source_files(labelled: Path, recorded: object, recorded_path: object = None) -> tuple[Path, ...]:
@@ -325,10 +356,14 @@ def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
         write_scan(file, part, part_seg, overwrite=True)
         cls = cloud.instance_class(mask)
         rows.append({"id": k, "file": file.name, "class_id": cls, "class_name": cloud.class_name(cls) if cls >= 0 else None,
-                     "score": round(float(cloud.score[mask].mean()), 6), "num_points": int(mask.sum())})
+                     "score": _rounded(cloud.instance_score(k, mask)), "num_points": int(mask.sum())})
     doc = {"input": str(cloud.scan.source), "num_points": cloud.scan.num_points, "classes": cloud.class_names, "instances": rows}
     write_bytes_atomic(index_path, (json.dumps(doc, indent=2) + "\n").encode(), overwrite=True)
     return index_path
+
+
+def _rounded(score: float | None) -> float | None:
+    return None if score is None else round(score, 6)
 
 
 def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Exported:
@@ -349,7 +384,8 @@ def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mappin
             continue
         mask_name = f"pred_mask/{name}_{inst}.txt"
         write_bytes_atomic(out / mask_name, ("\n".join(mask.astype(np.uint8).astype(str).tolist()) + "\n").encode(), overwrite=True)
-        lines.append(f"{mask_name} {ids[cls]} {float(cloud.score[mask].mean()):.6f}")
+        score = cloud.instance_score(inst, mask)  # unscored labels (ground truth): all equally sure
+        lines.append(f"{mask_name} {ids[cls]} {1.0 if score is None else score:.6f}")
     write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
     if left_out:
         detail = ", ".join(f"{what} {n}" for what, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
@@ -373,16 +409,37 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
     cloud.check_target(main, overwrite)
     counter: dict[str, int] = {}
     finite = cloud.scan.finite_mask()
+    if not finite.all():
+        log.warning("%s: the S3DIS export leaves out the %d points with non-finite coordinates",
+                    cloud.scan.source, int(np.count_nonzero(~finite)))
     parts = [(cloud.instance_class(mask), mask) for mask in
              ((cloud.instance == inst) & finite for inst in cloud.instance_ids().tolist())]
     rest = (cloud.instance <= 0) & finite  # in S3DIS every point lies in an annotation: these by class
     parts += [(int(cls), rest & (cloud.semantic == cls)) for cls in np.unique(cloud.semantic[rest])]
-    for cls, mask in parts:
+    for cls, mask in without_single_points(parts):
         name = names.get(cls, "clutter") if cls >= 0 else "clutter"
         counter[name] = counter.get(name, 0) + 1
         write_bytes_atomic(room / "Annotations" / f"{name}_{counter[name]}.txt", _xyz_rgb_text(cloud.scan, mask), overwrite=True)
     write_bytes_atomic(main, _xyz_rgb_text(cloud.scan, finite), overwrite=True)
     return main
+
+
+def without_single_points(parts: list[tuple[int, np.ndarray]]) -> list[tuple[int, np.ndarray]]:
+    """S3DIS annotations ``(class, mask)`` with no file of one point: S3DIS loaders read each with
+    ``np.loadtxt``, which gives a one-line file as a 1-D row, and the usual collect script then
+    fails. The points of one-point parts join the clutter (class -1), or a clutter of their own
+    when they are several; a single one left over joins the largest part."""
+    lone = [m for _, m in parts if np.count_nonzero(m) == 1]
+    if not lone or len(parts) == 1:
+        return parts
+    kept = [(c, m) for c, m in parts if np.count_nonzero(m) != 1]
+    points = np.logical_or.reduce(lone)
+    clutter = next((j for j in reversed(range(len(kept))) if kept[j][0] < 0), None)  # the leftovers come last
+    if clutter is None and len(lone) > 1:
+        return kept + [(-1, points)]
+    j = clutter if clutter is not None else max(range(len(kept)), key=lambda k: np.count_nonzero(kept[k][1]))
+    kept[j] = (kept[j][0], kept[j][1] | points)
+    return kept
 
 
 def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None,
@@ -578,10 +635,42 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
         scan = coloured_scan(scan, seg, color_by)
     else:
         path = out / f"{cloud.name}.{fmt}"
-    if fmt == "pcd" and "label" not in scan.extra:
-        scan.extra = {**scan.extra, "label": np.maximum(seg.instance, 0).astype(np.uint32)}
+    if fmt == "pcd":
+        scan = pcl_ready(scan, seg)
     cloud.check_target(path, overwrite)
     return write_scan(path, scan, seg, overwrite=overwrite)
+
+
+PCL_FLOAT_TOLERANCE = 1e-4  # metres: float32 coordinates for the PCD export where they keep the points this close
+
+
+def pcl_ready(scan: Scan, seg: Segmentation) -> Scan:
+    """The cloud for the PCD export, as PCL reads it: ``label`` the uint32 instance id (PCL's
+    ``PointXYZL``/``PointXYZRGBL`` field; a ``label`` of the cloud's own becomes
+    ``input_label``), and float32 coordinates where they stay within 0.1 mm of the originals
+    (PCL's point types and Open3D's legacy reader take only float32 ones: double coordinates
+    read as zeros there); a cloud that needs double keeps it, with a warning."""
+    from dataclasses import replace
+
+    extra = dict(scan.extra)
+    if "label" in extra:
+        own = "input_label"
+        while own in extra:
+            own = "input_" + own
+        extra = {own if k == "label" else k: v for k, v in extra.items()}
+    extra["label"] = np.maximum(seg.instance, 0).astype(np.uint32)
+    xyz = scan.xyz
+    if xyz.dtype != np.float32:
+        single = xyz.astype(np.float32)
+        finite = np.isfinite(xyz).all(axis=1)
+        error = float(np.abs(single[finite] - xyz[finite]).max(initial=0.0))
+        if error <= PCL_FLOAT_TOLERANCE:
+            xyz = single
+        else:
+            log.warning("%s: its coordinates need double precision (float32 would move points by up to %.3g m), "
+                        "so the PCD keeps them double, which PCL's point types and Open3D's legacy reader read as "
+                        "zeros (open3d.t.io reads them; or export --to las)", scan.source, error)
+    return replace(scan, xyz=xyz, extra=extra)
 
 
 def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
