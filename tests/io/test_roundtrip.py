@@ -31,11 +31,7 @@ def test_write_read_roundtrip(tmp_path, suffix, dtype, ascii):
     back = read_scan(path)
     if suffix == ".pcd":
         assert back.xyz.dtype == scan.xyz.dtype
-        if ascii and dtype == np.float64:
-            # Open3D writes ASCII PCD with 10 significant digits: exact for float32, not for double.
-            np.testing.assert_allclose(back.xyz, scan.xyz, rtol=1e-9, atol=0)
-        else:
-            np.testing.assert_array_equal(back.xyz, scan.xyz)
+        np.testing.assert_array_equal(back.xyz, scan.xyz)  # ASCII too: 17 digits for a double
         np.testing.assert_array_equal(back.rgb, scan.rgb)
         np.testing.assert_array_equal(back.instance, scan.instance)
         np.testing.assert_array_equal(back.semantic, scan.semantic)
@@ -43,6 +39,26 @@ def test_write_read_roundtrip(tmp_path, suffix, dtype, ascii):
             np.testing.assert_array_equal(back.extra[k], v)
     else:
         assert_same(scan, back)
+
+
+def test_ascii_pcd_is_exact_for_doubles_and_laid_out_as_open3d_writes_it(tmp_path):
+    import open3d as o3d
+
+    scan = make_scan(dtype=np.float64)
+    scan.xyz[:] += [512_345.678, 5_412_349.886, 250.0]  # Open3D's own ASCII writer: 10 digits, 0.5 mm off
+    scan.extra["gps_time"] = 1.3e9 + np.random.default_rng(1).random(scan.num_points)
+    path = write_scan(tmp_path / "geo.pcd", scan, ascii=True)
+    back = read_scan(path)
+    np.testing.assert_array_equal(back.xyz, scan.xyz)
+    np.testing.assert_array_equal(back.extra["gps_time"], scan.extra["gps_time"])
+    ours = o3d.t.io.read_point_cloud(str(path))
+    theirs_path = tmp_path / "theirs.pcd"
+    assert o3d.t.io.write_point_cloud(str(theirs_path), ours, write_ascii=True)
+    theirs = o3d.t.io.read_point_cloud(str(theirs_path))
+    for name in ("positions", "colors", "instance", "semantic", "intensity", "ring", "gps_time"):  # the same attributes, as Open3D groups them
+        assert ours.point[name].dtype == theirs.point[name].dtype, name
+        np.testing.assert_allclose(ours.point[name].numpy().astype(np.float64),
+                                   theirs.point[name].numpy().astype(np.float64), rtol=1e-9)
 
 
 def test_georeferenced_double_keeps_centimetres(tmp_path):

@@ -135,7 +135,11 @@ def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
 
 
 def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -> None:
-    """Binary PCD by default (``ascii`` for text); Open3D picks the format from the suffix."""
+    """Binary PCD through Open3D by default; ``ascii``: text, written here, as Open3D's writer
+    keeps 10 significant digits (a UTM coordinate would lose half a millimetre)."""
+    if ascii:
+        write_ascii_pcd(path, columns)
+        return
     o3d = _open3d()
     cols = scalar_columns(columns)
     cloud = o3d.t.geometry.PointCloud()
@@ -153,3 +157,39 @@ def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -
         setattr(cloud.point, name, o3d.core.Tensor(np.ascontiguousarray(values.reshape(-1, 1))))
     if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=ascii):
         raise OSError(f"Open3D could not write {path}")
+
+
+def _pcd_type(values: np.ndarray) -> tuple[str, int, str]:
+    """PCD ``(TYPE, SIZE, printf format)`` of a column: floats with the digits that give them back
+    exactly (9 for float32, 17 for float64), integers as integers."""
+    kind, size = values.dtype.kind, values.dtype.itemsize
+    if kind == "f":
+        return "F", size, "%.17g" if size > 4 else "%.9g"
+    return ("U" if kind in "ub" else "I"), size, "%d"
+
+
+def write_ascii_pcd(path: Path, columns: dict[str, np.ndarray], chunk: int = 200_000) -> None:
+    """ASCII PCD (v0.7) laid out as Open3D writes it: x y z, normals, colours packed into one
+    uint32 ``rgb``, then the other fields in their order; every value printed exactly."""
+    cols = scalar_columns(columns)
+    out: dict[str, np.ndarray] = {k: cols.pop(k) for k in ("x", "y", "z")}
+    if all(k in cols for k in NORMAL_NAMES):
+        out.update({k: cols.pop(k) for k in NORMAL_NAMES})
+    if all(k in cols for k in ("red", "green", "blue")):
+        r, g, b = (np.clip(cols.pop(k), 0, 255).astype(np.uint32) for k in ("red", "green", "blue"))
+        out["rgb"] = (r << 16) | (g << 8) | b
+    out.update({k: v.astype(np.uint8) if v.dtype == np.bool_ else v for k, v in cols.items()})
+    types = [_pcd_type(v) for v in out.values()]
+    n = len(out["x"])
+    header = "\n".join([
+        "# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7",
+        "FIELDS " + " ".join(out), "SIZE " + " ".join(str(t[1]) for t in types),
+        "TYPE " + " ".join(t[0] for t in types), "COUNT " + " ".join("1" for _ in types),
+        f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}", "DATA ascii"]) + "\n"
+    line = " ".join(t[2] for t in types) + "\n"
+    values = list(out.values())
+    with open(path, "w", encoding="ascii", newline="\n") as f:
+        f.write(header)
+        for start in range(0, n, chunk):
+            rows = zip(*(v[start:start + chunk].tolist() for v in values))
+            f.write("".join(line % row for row in rows))
