@@ -44,6 +44,7 @@ def test_scan_key():
     assert scan_key(Path("a/room.icm3d.ply")) == "room"
     assert scan_key(Path("b/room.ply")) == "room"
     assert scan_key(Path("b/room.v2.npz")) == "room.v2"
+    assert scan_key(Path("c/room.colored.ply")) == "room"  # export --to colored-ply
 
 
 def test_perfect_prediction_scores_one(dataset):

@@ -392,3 +392,36 @@ def test_instance_scores_are_the_summarys_and_unscored_labels_are_sure(labelled,
     assert run("export", truth, "--to", "instances", "-o", tmp_path / "ti").exit_code == 0
     index = json.loads((tmp_path / "ti" / "truth.instances" / "index.json").read_text())
     assert [r["score"] for r in index["instances"]] == [None, None, None]
+
+
+def test_las_export_of_a_geotiff_keyed_las_keeps_the_keys_and_warns(tmp_path):
+    """A LAS 1.2 scan whose coordinate system is GeoTIFF keys: the LAS 1.4 point format 7 export
+    carries the keys (EPSG:32633 here) and says that format expects WKT."""
+    laspy = pytest.importorskip("laspy")
+    from laspy.vlrs import known
+
+    from icm3d_cli.io import read_scan
+
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.offsets, header.scales = [500000.0, 5000000.0, 0.0], [0.001] * 3
+    keys = known.GeoKeyDirectoryVlr()
+    keys.geo_keys_header = known.GeoKeysHeaderStructs()
+    keys.geo_keys_header.key_directory_version, keys.geo_keys_header.key_revision = 1, 1
+    keys.geo_keys_header.number_of_keys = 1
+    entry = known.GeoKeyEntryStruct()
+    entry.id, entry.count, entry.value_offset = 3072, 1, 32633  # ProjectedCSTypeGeoKey
+    keys.geo_keys = [entry]
+    header.vlrs.append(keys)
+    src = laspy.LasData(header)
+    n = 200
+    src.x, src.y, src.z = (np.random.default_rng(2).random((n, 3)) * 5 + [500010.0, 5000020.0, 10.0]).T
+    src.write(str(tmp_path / "old.las"))
+    instance = (np.arange(n) // 50).astype(np.int32)
+    write_scan(tmp_path / "old.icm3d.ply", read_scan(tmp_path / "old.las"),
+               Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(n, 0.5, np.float32)))
+    (tmp_path / "old.icm3d.json").write_text(json.dumps({"input": str(tmp_path / "old.las"), "classes": list(INDOOR_CLASSES)}))
+    result = run("export", tmp_path / "old.icm3d.ply", "--to", "las", "-o", tmp_path / "out")
+    assert result.exit_code == 0 and "GeoTIFF keys" in result.stderr and "expects WKT" in result.stderr
+    las = laspy.read(str(tmp_path / "out" / "old.las"))
+    found = [v for v in las.header.vlrs if isinstance(v, known.GeoKeyDirectoryVlr)]
+    assert len(found) == 1 and found[0].geo_keys[0].value_offset == 32633

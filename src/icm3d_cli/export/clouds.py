@@ -466,6 +466,10 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
         crs = [v for v in list(source.vlrs) + list(getattr(source, "evlrs", None) or []) if type(v).__name__ in LAS_CRS_RECORDS]
         header.vlrs.extend(crs)
         header.global_encoding.wkt = any(type(v).__name__ == "WktCoordinateSystemVlr" for v in crs)
+        if crs and not header.global_encoding.wkt:
+            log.warning("%s: its coordinate system is carried as the GeoTIFF keys of %s, but LAS 1.4 point format 7 "
+                        "(what the export writes) expects WKT: strict LAS 1.4 readers may ignore it", path.name,
+                        source_path.name)
     else:
         header.offsets, header.scales = np.floor(xyz.min(axis=0)), las_scales(xyz)
     standard, extra = las_fields(cloud, header.point_format)

@@ -17,12 +17,16 @@ from icm3d_cli.errors import InputError, UsageError
 from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
 
 
+COLOURED_MARKER = ".colored"  # export --to colored-ply writes X.colored.ply
+
+
 def scan_key(path: Path) -> str:
-    """``room.icm3d.ply`` -> ``room``; ``room.ply`` -> ``room``."""
+    """``room.icm3d.ply`` -> ``room``; ``room.colored.ply`` (export's) -> ``room``; ``room.ply`` -> ``room``."""
     name = path.name
     if OUTPUT_MARKER in name:
         return name.split(OUTPUT_MARKER)[0]
-    return path.stem
+    stem = path.stem
+    return stem[:-len(COLOURED_MARKER)] if stem.endswith(COLOURED_MARKER) and stem != COLOURED_MARKER else stem
 
 
 def _prediction_files(inputs: Sequence[Path]) -> list[Path]:
