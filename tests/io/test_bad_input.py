@@ -73,8 +73,8 @@ def test_a_damaged_ascii_pcd_is_refused_not_read_as_zeros(tmp_path, damage, mess
     chunks of 64 lines here, as large files are, so damage after the first chunk is found too.)"""
     import icm3d_cli.io.pcd as pcd
 
-    real = pcd._check_ascii_body
-    monkeypatch.setattr(pcd, "_check_ascii_body", lambda path: real(path, chunk=64))
+    real = pcd._ascii_table
+    monkeypatch.setattr(pcd, "_ascii_table", lambda path, header, chunk=0: real(path, header, chunk=64))
     scan = make_scan(n=500, extra=False)
     write_scan(tmp_path / "full.pcd", scan, ascii=True)
     text = (tmp_path / "full.pcd").read_text()

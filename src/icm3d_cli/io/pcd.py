@@ -1,11 +1,16 @@
-"""PCD (ascii, binary, binary_compressed) through Open3D's tensor I/O; every attribute kept.
+"""PCD: ascii and binary read here, binary_compressed (LZF) and binary writing through Open3D's
+tensor I/O, ASCII writing here; every attribute kept.
 
-Open3D groups some PCD fields: ``normal_x/y/z`` become ``normals`` and ``rgb``/``rgba`` become
-``colors``. We split them back to scalar columns (``normal_x``...) so other formats can hold them.
+Reading follows PCL's layouts: padding fields ``_`` skipped, a field of COUNT k as k columns, a
+packed ``rgb``/``rgba`` (TYPE F or U; PCL's ASCII writer prints a float-typed one as its bits'
+integer) as ``red green blue``. Open3D groups some fields (``normal_x/y/z`` -> ``normals``,
+``rgb`` -> ``colors``); they are split back into scalar columns so other formats can hold them.
 """
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +18,8 @@ import numpy as np
 from icm3d_cli.errors import InputError
 from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns
 from icm3d_cli.scan import Scan
+
+log = logging.getLogger("icm3d")
 
 NORMAL_NAMES = ("normal_x", "normal_y", "normal_z")
 
@@ -27,13 +34,33 @@ def _open3d():
 
 
 def _looks_like_pcd(path: Path) -> None:
-    """Open3D returns an empty cloud (with a C++ warning) for anything it cannot parse, so check
-    the header ourselves first to give a useful message."""
+    """Check the header ourselves first to give a useful message (Open3D returns an empty cloud,
+    with a C++ warning, for anything it cannot parse)."""
     with open(path, "rb") as f:
         head = f.read(4096)
     text = head.decode("ascii", errors="replace")
     if "FIELDS" not in text or "DATA" not in text:
         raise InputError("not a PCD file (no FIELDS/DATA header)", path)
+
+
+@dataclass(frozen=True)
+class PcdHeader:
+    """What a PCD header declares. ``offset``: where the data starts. ``types``: NumPy dtypes."""
+
+    fields: tuple[str, ...]
+    types: tuple[np.dtype, ...]
+    counts: tuple[int, ...]
+    width: int
+    height: int
+    points: int
+    viewpoint: tuple[float, ...]
+    data: str
+    offset: int
+
+    def record(self) -> np.dtype:
+        """One binary point: every field (padding ``_`` fields too) packed in order, little-endian."""
+        return np.dtype({"names": [f"f{j}" for j in range(len(self.fields))],
+                         "formats": [(t, (c,)) if c > 1 else t for t, c in zip(self.types, self.counts)]})
 
 
 def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
@@ -50,24 +77,56 @@ def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
     return entries, offset
 
 
-def _check_ascii_body(path: Path, chunk: int = 100_000) -> None:
-    """Open3D reads an ASCII PCD with missing or unparsable rows as if they were there (zeros or
-    whatever memory held), so the rows are counted and parsed here first, ``chunk`` lines at a
-    time (memory stays small for large files): a cut-off or corrupt file is refused instead of
-    segmented into nonsense."""
+def read_header(path: Path) -> PcdHeader:
+    with open(path, "rb") as f:
+        entries, offset = _pcd_header(f.read(65536))
+    fields = entries.get("FIELDS", [])
+    n = len(fields)
+    try:
+        sizes = [int(v) for v in entries.get("SIZE", [])]
+        counts = [int(v) for v in entries.get("COUNT", ["1"] * n)]
+        width, height = int(entries["WIDTH"][0]), int(entries.get("HEIGHT", ["1"])[0])
+        points = int(entries["POINTS"][0]) if "POINTS" in entries else width * height
+        viewpoint = tuple(float(v) for v in entries.get("VIEWPOINT", "0 0 0 1 0 0 0".split()))
+    except (KeyError, IndexError, ValueError):
+        raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT), SIZE or COUNT", path) from None
+    types = [v.upper() for v in entries.get("TYPE", [])]
+    if not n or len(sizes) != n or len(types) != n or len(counts) != n or min(counts) < 1:
+        raise InputError(f"PCD header: FIELDS, SIZE, TYPE and COUNT disagree ({n} fields, {len(sizes)} sizes, "
+                         f"{len(types)} types, {len(counts)} counts)", path)
+    try:
+        dtypes = tuple(np.dtype(PCD_TYPES[(t, s)]) for t, s in zip(types, sizes))
+    except KeyError:
+        bad = next(f"{t} {s}" for t, s in zip(types, sizes) if (t, s) not in PCD_TYPES)
+        raise InputError(f"PCD header: a field of TYPE/SIZE {bad}, which PCD does not define", path) from None
+    if points != width * height:
+        raise InputError(f"PCD header: POINTS {points} is not WIDTH x HEIGHT ({width} x {height})", path)
+    data = " ".join(entries.get("DATA", [])).lower()
+    if data not in ("ascii", "binary", "binary_compressed"):
+        raise InputError(f"PCD header: DATA {data!r} (known: ascii, binary, binary_compressed)", path)
+    for axis in "xyz":
+        if axis not in fields:
+            raise InputError(f"PCD has no {axis} field (fields: {' '.join(fields)})", path)
+    return PcdHeader(tuple(fields), dtypes, tuple(counts), width, height, points, viewpoint, data, offset)
+
+
+PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("I", 1): "i1", ("I", 2): "<i2", ("I", 4): "<i4", ("I", 8): "<i8",
+             ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("U", 8): "<u8"}
+PACKED_COLOURS = ("rgb", "rgba")
+IDENTITY_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> np.ndarray:
+    """The rows of an ASCII PCD as float64 ``(points, values per point)``, parsed ``chunk`` lines
+    at a time with NumPy's C parser. A missing, short or unparsable row is an input error (Open3D
+    read such files as zeros or whatever memory held)."""
     import itertools
 
+    width = sum(header.counts)
+    parts: list[np.ndarray] = []
+    rows = 0
     with open(path, "rb") as f:
-        header, offset = _pcd_header(f.read(65536))  # a binary file is not read on here
-        if [v.lower() for v in header.get("DATA", [])] != ["ascii"]:
-            return
-        try:
-            declared = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
-            width = sum(int(c) for c in header["COUNT"]) if "COUNT" in header else len(header.get("FIELDS", []))
-        except (KeyError, IndexError, ValueError):
-            raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT) and FIELDS/COUNT", path) from None
-        f.seek(offset)
-        rows = 0
+        f.seek(header.offset)
         while raw := list(itertools.islice(f, chunk)):
             text = b"".join(raw)
             counts = _values_per_line(text)
@@ -77,16 +136,18 @@ def _check_ascii_body(path: Path, chunk: int = 100_000) -> None:
                 raise InputError(f"data row {rows + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, the "
                                  f"header's fields {width} (truncated or malformed)", path)
             try:
-                np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")  # C parser
+                values = np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")
             except ValueError:
                 block = [line for line in raw if line.strip()]
                 bad = next(i for i, line in enumerate(block) if not all(_is_number(v) for v in line.split()))
                 shown = block[bad].decode("ascii", errors="replace").strip()[:60]
                 raise InputError(f"data row {rows + bad + 1} holds a value that is not a number: {shown!r}", path) from None
+            parts.append(values.reshape(-1, width))
             rows += len(counts)
-    if rows != declared:
-        raise InputError(f"the header declares {declared:,} points but the file holds {rows:,} data rows "
+    if rows != header.points:
+        raise InputError(f"the header declares {header.points:,} points but the file holds {rows:,} data rows "
                          "(truncated or malformed)", path)
+    return np.concatenate(parts) if parts else np.zeros((0, width))
 
 
 def _values_per_line(text: bytes) -> np.ndarray:
@@ -107,9 +168,68 @@ def _is_number(text: bytes) -> bool:
     return True
 
 
-def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
-    _looks_like_pcd(path)
-    _check_ascii_body(path)
+def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> list[np.ndarray]:
+    """Each field's values, ``(points, count)``, in its declared type (ascii or binary data)."""
+    if header.data == "ascii":
+        table = _ascii_table(path, header, ascii_chunk)
+        out, start = [], 0
+        for name, dtype, count in zip(header.fields, header.types, header.counts):
+            values = table[:, start:start + count]
+            start += count
+            if name.lower() in PACKED_COLOURS and dtype.kind == "f" and _integral(values):
+                dtype = np.dtype("<u4")  # PCL prints a float-typed packed colour as its 32 bits' integer
+            elif name.lower() in PACKED_COLOURS and dtype.kind == "f":
+                values = values.astype("<f4").view("<u4")  # the float itself, printed as a float
+                dtype = np.dtype("<u4")
+            out.append(values.astype(dtype))
+        return out
+    record = header.record()
+    need = header.points * record.itemsize
+    size = path.stat().st_size - header.offset
+    if size < need:
+        raise InputError(f"the header declares {header.points:,} points ({need:,} bytes of data) but the file holds "
+                         f"{max(size, 0):,} bytes after its header (truncated)", path)
+    with open(path, "rb") as f:
+        f.seek(header.offset)
+        records = np.frombuffer(f.read(need), dtype=record, count=header.points)
+    return [records[f"f{j}"].reshape(header.points, -1) for j in range(len(header.fields))]
+
+
+def _integral(values: np.ndarray) -> bool:
+    finite = values[np.isfinite(values)]
+    return bool(finite.size and (finite >= 0).all() and (finite < 2**32).all() and (finite == np.round(finite)).all()
+                and finite.max() >= 1)
+
+
+def pcd_columns(header: PcdHeader, values: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Named 1-D columns: a packed ``rgb``/``rgba`` as ``red green blue`` (uint8), a field of
+    COUNT k as ``<name>_0 .. <name>_{k-1}``; PCL's padding fields ``_`` are left out."""
+    columns: dict[str, np.ndarray] = {}
+    for name, dtype, data in zip(header.fields, header.types, values):
+        if name == "_":
+            continue
+        if name.lower() in PACKED_COLOURS and data.shape[1] == 1:
+            bits = data[:, 0].view("<u4") if data.dtype.itemsize == 4 else data[:, 0].astype("<u4")
+            for shift, channel in ((16, "red"), (8, "green"), (0, "blue")):
+                columns[channel] = ((bits >> shift) & 0xFF).astype(np.uint8)
+        elif data.shape[1] == 1:
+            columns[name] = np.ascontiguousarray(data[:, 0])
+        else:
+            for j in range(data.shape[1]):
+                columns[f"{name}_{j}"] = np.ascontiguousarray(data[:, j])
+    return columns
+
+
+def _open3d_columns(path: Path, header: PcdHeader) -> dict[str, np.ndarray]:
+    """binary_compressed data (LZF), through Open3D: which crashes the process on PCL's padding
+    fields and keeps one value of a multi-value field, so those are refused or named first."""
+    if "_" in header.fields:
+        raise InputError("binary_compressed PCD with padding fields '_', which Open3D (that reads this variant "
+                         "for icm3d) cannot read; save it as binary or ascii (PCL: pcl_convert_pcd_ascii_binary)", path)
+    for name, count in zip(header.fields, header.counts):
+        if count > 1:
+            log.warning("%s: field %s holds %d values per point; a binary_compressed PCD keeps only its first here "
+                        "(save it as binary to keep them all)", path, name, count)
     o3d = _open3d()
     cloud = o3d.t.io.read_point_cloud(str(path))
     if "positions" not in cloud.point or len(cloud.point.positions) == 0:
@@ -131,6 +251,21 @@ def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
         else:
             for j in range(values.shape[1]):
                 columns[f"{name}_{j}"] = values[:, j].copy()
+    return columns
+
+
+def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
+    """ascii and binary data are read here (PCL's layouts: padding fields, multi-value fields,
+    colours packed as float or uint32); binary_compressed through Open3D."""
+    _looks_like_pcd(path)
+    header = read_header(path)
+    if header.data == "binary_compressed":
+        columns = _open3d_columns(path, header)
+    else:
+        columns = pcd_columns(header, _field_values(path, header))
+    if not np.allclose(header.viewpoint, IDENTITY_VIEWPOINT):
+        log.warning("%s: its VIEWPOINT %s is not applied: the points are read as stored", path,
+                    " ".join(f"{v:g}" for v in header.viewpoint))
     return scan_from_columns(columns, path, fields)
 
 

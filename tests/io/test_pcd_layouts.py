@@ -1,0 +1,117 @@
+"""PCD files as PCL writes them (written byte by byte here): packed colours of TYPE F and U,
+ASCII colours printed as their bits' integer, padding fields ``_``, fields of COUNT > 1,
+organised clouds with NaN points."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icm3d_cli.errors import InputError
+from icm3d_cli.io import read_scan
+
+W, H = 8, 5  # an organised 8 x 5 "depth image"
+
+
+def _header(fields, sizes, types, counts, data, width=W, height=H, viewpoint="0 0 0 1 0 0 0"):
+    return ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
+            f"FIELDS {' '.join(fields)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
+            f"COUNT {' '.join(map(str, counts))}\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT {viewpoint}\n"
+            f"POINTS {width * height}\nDATA {data}\n").encode()
+
+
+def _camera_frame(seed=0):
+    rng = np.random.default_rng(seed)
+    xyz = (rng.random((W * H, 3)) + [0, 0, 0.5]).astype(np.float32)
+    xyz[[3, 17, 30]] = np.nan  # invalid depth
+    rgb = rng.integers(0, 256, (W * H, 3)).astype(np.uint32)
+    packed = (np.uint32(255) << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]  # alpha 255, as PCL sets it
+    return xyz, rgb.astype(np.uint8), packed.astype(np.uint32)
+
+
+def _check(scan, xyz, rgb):
+    assert scan.num_points == W * H
+    nan = ~np.isfinite(scan.xyz).all(axis=1)
+    assert np.array_equal(nan, ~np.isfinite(xyz).all(axis=1))
+    assert np.array_equal(scan.xyz[~nan], xyz[~nan])
+    assert np.array_equal(scan.rgb, rgb)
+
+
+def test_binary_point_xyzrgb_with_padding_fields_as_pcl_writes_it(tmp_path):
+    """PointXYZRGB from a ROS PointCloud2: ``x y z _ rgb _`` with 4 and 12 padding bytes (Open3D
+    corrupted its heap on these and killed the process)."""
+    xyz, rgb, packed = _camera_frame()
+    record = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("p0", "u1", (4,)), ("rgb", "<u4"), ("p1", "u1", (12,))])
+    rows = np.zeros(W * H, record)
+    rows["x"], rows["y"], rows["z"], rows["rgb"] = xyz[:, 0], xyz[:, 1], xyz[:, 2], packed
+    path = tmp_path / "pad.pcd"
+    path.write_bytes(_header(["x", "y", "z", "_", "rgb", "_"], [4, 4, 4, 1, 4, 1], ["F", "F", "F", "U", "F", "U"],
+                             [1, 1, 1, 4, 1, 12], "binary") + rows.tobytes())
+    scan = read_scan(path)
+    _check(scan, xyz, rgb)
+    assert "_" not in scan.extra and not any(k.startswith("__") for k in scan.extra)
+
+
+def test_ascii_packed_colour_printed_as_an_integer_and_as_a_float(tmp_path):
+    """PCL's ASCII writer prints a TYPE F ``rgb`` as the integer of its 32 bits; other writers print
+    the float. Both are the packed colour (before: read as a float number, every colour wrong)."""
+    xyz, rgb, packed = _camera_frame(1)
+    as_int = "\n".join(f"{x!r} {y!r} {z!r} {int(p)}" for (x, y, z), p in zip(xyz.tolist(), packed.tolist()))
+    no_alpha = packed & np.uint32(0x00FFFFFF)  # alpha 0: the float is a tiny subnormal, printable
+    as_float = "\n".join(f"{x!r} {y!r} {z!r} {float(f)!r}" for (x, y, z), f in
+                         zip(xyz.tolist(), no_alpha.view(np.float32).astype(np.float64).tolist()))
+    for name, body in (("int", as_int), ("float", as_float)):
+        path = tmp_path / f"{name}.pcd"
+        path.write_bytes(_header(["x", "y", "z", "rgb"], [4] * 4, ["F"] * 4, [1] * 4, "ascii")
+                         + body.encode() + b"\n")
+        _check(read_scan(path), xyz, rgb)
+
+
+def test_fields_of_several_values_become_columns_of_their_own(tmp_path):
+    xyz, rgb, packed = _camera_frame(2)
+    hist = np.random.default_rng(3).random((W * H, 33)).astype(np.float32)
+    label = np.arange(W * H, dtype=np.uint32) % 4
+    record = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("fpfh", "<f4", (33,)), ("label", "<u4")])
+    rows = np.zeros(W * H, record)
+    rows["x"], rows["y"], rows["z"] = xyz.T
+    rows["rgb"], rows["fpfh"], rows["label"] = packed.view(np.float32), hist, label
+    path = tmp_path / "count.pcd"
+    path.write_bytes(_header(["x", "y", "z", "rgb", "fpfh", "label"], [4] * 6, ["F", "F", "F", "F", "F", "U"],
+                             [1, 1, 1, 1, 33, 1], "binary") + rows.tobytes())
+    scan = read_scan(path)
+    _check(scan, xyz, rgb)
+    assert np.array_equal(np.stack([scan.extra[f"fpfh_{j}"] for j in range(33)], axis=1), hist)
+    assert np.array_equal(scan.semantic, label)  # PCL's label: a label alias, as documented
+
+
+def test_damaged_or_unsupported_pcd_headers_are_input_errors_not_crashes(tmp_path):
+    xyz, rgb, packed = _camera_frame()
+    record = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
+    rows = np.zeros(W * H, record)
+    rows["x"], rows["y"], rows["z"], rows["rgb"] = xyz[:, 0], xyz[:, 1], xyz[:, 2], packed
+    good = _header(["x", "y", "z", "rgb"], [4] * 4, ["F", "F", "F", "U"], [1] * 4, "binary")
+    cases = {
+        "truncated": (good + rows.tobytes()[:-10], "truncated"),
+        "no z": (_header(["x", "y", "rgb"], [4] * 3, ["F", "F", "U"], [1] * 3, "binary") + rows.tobytes(), "no z field"),
+        "sizes": (_header(["x", "y", "z", "rgb"], [4] * 3, ["F", "F", "F", "U"], [1] * 4, "binary") + rows.tobytes(), "disagree"),
+        "type": (_header(["x", "y", "z", "rgb"], [4, 4, 4, 3], ["F", "F", "F", "U"], [1] * 4, "binary") + rows.tobytes(), "U 3"),
+        "padded compressed": (_header(["x", "y", "z", "_"], [4] * 4, ["F", "F", "F", "U"], [1] * 4, "binary_compressed")
+                              + b"\0" * 64, "padding fields"),
+    }
+    for name, (data, message) in cases.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.pcd"
+        path.write_bytes(data)
+        with pytest.raises(InputError, match=message):
+            read_scan(path)
+
+
+def test_a_viewpoint_that_is_not_the_identity_is_named(tmp_path, caplog):
+    xyz, rgb, packed = _camera_frame()
+    rows = np.zeros(W * H, np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")]))
+    rows["x"], rows["y"], rows["z"], rows["rgb"] = xyz[:, 0], xyz[:, 1], xyz[:, 2], packed
+    path = tmp_path / "vp.pcd"
+    path.write_bytes(_header(["x", "y", "z", "rgb"], [4] * 4, ["F", "F", "F", "U"], [1] * 4, "binary",
+                             viewpoint="0.1 -0.6 0.45 0.9239 -0.3827 0 0") + rows.tobytes())
+    with caplog.at_level("WARNING", logger="icm3d"):
+        _check(read_scan(path), xyz, rgb)
+    assert "VIEWPOINT" in caplog.text and "not applied" in caplog.text
