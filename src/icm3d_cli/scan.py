@@ -10,6 +10,8 @@ Layouts (N = number of points, always in the order of the source file):
 - ``instance``: ``(N,)`` int32, ``0`` = no instance, ``1..K``, or ``None``.
 - ``extra``: any other per-point fields, name -> ``(N,)`` or ``(N, k)`` array, carried through untouched.
 - ``field_sources``: for ``rgb``/``semantic``/``instance``, the name the source file used.
+- ``organised``: ``(width, height)`` of an organised cloud (a depth camera's image: PCD's WIDTH x
+  HEIGHT, an ``(H, W, k)`` array), its points row by row; ``None`` for an unorganised one.
 """
 
 from __future__ import annotations
@@ -32,11 +34,14 @@ class Scan:
     # Where rgb/semantic/instance came from in the source file ("instance" -> "objectId"), so a
     # writer can give the fields back their original names.
     field_sources: dict[str, str] = field(default_factory=dict)
+    organised: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.xyz)
         if self.xyz.ndim != 2 or self.xyz.shape[1] != 3:
             raise ValueError(f"xyz must be (N, 3), got {self.xyz.shape}")
+        if self.organised is not None and self.organised[0] * self.organised[1] != n:
+            raise ValueError(f"an organised {self.organised[0]} x {self.organised[1]} cloud of {n} points")
         for name, arr in self.arrays().items():
             if len(arr) != n:
                 raise ValueError(f"field {name!r} has {len(arr)} values for {n} points")
@@ -89,6 +94,7 @@ class Scan:
             semantic=pick(self.semantic),
             instance=pick(self.instance),
             extra={k: v[index] for k, v in self.extra.items()},
+            organised=None,
         )
 
 

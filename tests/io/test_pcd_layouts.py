@@ -115,3 +115,77 @@ def test_a_viewpoint_that_is_not_the_identity_is_named(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="icm3d"):
         _check(read_scan(path), xyz, rgb)
     assert "VIEWPOINT" in caplog.text and "not applied" in caplog.text
+
+
+def test_an_organised_cloud_stays_organised_through_segment_output_and_export(tmp_path):
+    """WIDTH x HEIGHT of a depth camera's PCD is kept by every writer (PLY as a comment, NPZ as
+    ``organised``), so the exported PCD still suits PCL's organised algorithms; NaN points stay."""
+    from icm3d_cli.cli.app import app
+    from icm3d_cli.io import write_scan
+    from icm3d_cli.scan import Segmentation
+    from typer.testing import CliRunner
+
+    xyz, rgb, packed = _camera_frame(4)
+    rows = np.zeros(W * H, np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")]))
+    rows["x"], rows["y"], rows["z"], rows["rgb"] = xyz[:, 0], xyz[:, 1], xyz[:, 2], packed
+    path = tmp_path / "frame.pcd"
+    path.write_bytes(_header(["x", "y", "z", "rgb"], [4] * 4, ["F", "F", "F", "U"], [1] * 4, "binary") + rows.tobytes())
+    scan = read_scan(path)
+    assert scan.organised == (W, H)
+    info = CliRunner().invoke(app, ["info", "--json", str(path)])
+    assert info.exit_code == 0 and '"organised": [8, 5]' in info.stdout
+    for suffix in (".ply", ".npz", ".pcd"):
+        back = read_scan(write_scan(tmp_path / f"copy{suffix}", scan))
+        assert back.organised == (W, H), suffix
+        _check(back, xyz, rgb)
+    assert read_scan(write_scan(tmp_path / "part.ply", scan.subset(np.arange(10)))).organised is None
+    instance = (np.arange(W * H) % 3).astype(np.int32)
+    instance[~np.isfinite(xyz).all(axis=1)] = 0
+    seg = Segmentation(instance, np.where(instance > 0, 7, -1).astype(np.int32), np.full(W * H, 0.5, np.float32))
+    write_scan(tmp_path / "frame.icm3d.ply", scan, seg)  # what segment writes
+    result = CliRunner().invoke(app, ["export", str(tmp_path / "frame.icm3d.ply"), "--to", "pcd", "-o", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.stderr
+    head = (tmp_path / "out" / "frame.pcd").read_bytes()[:400].decode("ascii", "replace")
+    assert f"WIDTH {W}\nHEIGHT {H}\n" in head and f"POINTS {W * H}\n" in head
+    exported = read_scan(tmp_path / "out" / "frame.pcd")
+    _check(exported, xyz, rgb)
+    assert np.array_equal(exported.instance, instance)
+
+
+def test_binary_pcd_written_here_reads_in_open3d_as_its_own(tmp_path):
+    """The binary writer is icm3d's: Open3D's tensor and legacy readers take its files as
+    their own (the same attributes, dtypes and values as Open3D's writer gives)."""
+    import open3d as o3d
+
+    from icm3d_cli.io import write_scan
+    from icm3d_cli.scan import Scan
+
+    rng = np.random.default_rng(5)
+    n = 50
+    scan = Scan(xyz=rng.random((n, 3)).astype(np.float32), rgb=rng.integers(0, 256, (n, 3), dtype=np.uint8),
+                instance=rng.integers(0, 4, n).astype(np.int32), semantic=rng.integers(-1, 5, n).astype(np.int32),
+                extra={"normal_x": rng.random(n).astype(np.float32), "normal_y": rng.random(n).astype(np.float32),
+                       "normal_z": rng.random(n).astype(np.float32), "ring": rng.integers(0, 64, n).astype(np.uint16)})
+    ours = o3d.t.io.read_point_cloud(str(write_scan(tmp_path / "ours.pcd", scan)))
+    assert o3d.t.io.write_point_cloud(str(tmp_path / "theirs.pcd"), ours)
+    theirs = o3d.t.io.read_point_cloud(str(tmp_path / "theirs.pcd"))
+    assert set(ours.point) == set(theirs.point) >= {"positions", "colors", "normals", "instance", "semantic", "ring"}
+    for name in ours.point:
+        assert ours.point[name].dtype == theirs.point[name].dtype, name
+        assert np.array_equal(ours.point[name].numpy(), theirs.point[name].numpy()), name
+    assert np.array_equal(ours.point.colors.numpy(), scan.rgb)
+    legacy = o3d.io.read_point_cloud(str(tmp_path / "ours.pcd"))
+    assert np.allclose(np.asarray(legacy.points), scan.xyz) and np.allclose(np.asarray(legacy.colors) * 255, scan.rgb)
+
+
+def test_an_organised_depth_image_array_reads_row_by_row(tmp_path):
+    xyz, rgb, _ = _camera_frame(6)
+    image = np.concatenate([xyz, rgb.astype(np.float32)], axis=1).reshape(H, W, 6)
+    np.save(tmp_path / "frame.npy", image)
+    scan = read_scan(tmp_path / "frame.npy")
+    assert scan.organised == (W, H)
+    _check(scan, xyz, rgb)
+    np.savez(tmp_path / "frame.npz", xyz=xyz.reshape(H, W, 3), rgb=rgb.reshape(H, W, 3))
+    scan = read_scan(tmp_path / "frame.npz")
+    assert scan.organised == (W, H)
+    _check(scan, xyz, rgb)

@@ -23,6 +23,7 @@ def describe(path: Path, fmt: str | None, fields: str | None) -> dict[str, Any]:
         "file": str(path),
         "points": scan.num_points,
         "non_finite": int((~finite).sum()),
+        "organised": list(scan.organised) if scan.organised else None,  # [width, height] of a depth image
         "precision": str(scan.xyz.dtype),
         "bbox_min": pts.min(axis=0).tolist() if len(pts) else None,
         "bbox_max": pts.max(axis=0).tolist() if len(pts) else None,
@@ -90,14 +91,17 @@ def info(
         from rich.table import Table
 
         table = Table()
-        table.add_column("file", overflow="fold")
-        for name in ("points", "type", "extent (m)", "rgb", "inst.", "classes"):
+        table.add_column("file", overflow="fold", min_width=12)
+        table.add_column("points", overflow="fold")  # may wrap: its notes (organised, non-finite) are words
+        for name in ("type", "extent (m)", "rgb", "inst.", "classes"):
             table.add_column(name, no_wrap=True)
-        table.add_column("other fields", overflow="fold")
+        table.add_column("other fields", overflow="fold", min_width=8)
         for r in rows:
             extent = "-" if r["bbox_min"] is None else "x".join(f"{b - a:.1f}" for a, b in zip(r["bbox_min"], r["bbox_max"]))
             table.add_row(
-                r["file"], f"{r['points']:,}" + (f" ({r['non_finite']} non-finite)" if r["non_finite"] else ""),
+                r["file"], "\n".join([f"{r['points']:,}"]
+                                      + ([f"{r['organised'][0]} x {r['organised'][1]}"] if r["organised"] else [])
+                                      + ([f"{r['non_finite']:,} non-finite"] if r["non_finite"] else [])),
                 r["precision"].replace("float", "f"), extent, "yes" if r["colours"] else "no",
                 "-" if r["instances"] is None else str(r["instances"]),
                 "-" if r["semantic_classes"] is None else str(r["semantic_classes"]),

@@ -1,12 +1,13 @@
 """NumPy files.
 
-- NPY: an ``(N, k)`` array. Columns 0-2 are x, y, z; with k >= 6, columns 3-5 are r, g, b if
+- NPY: an ``(N, k)`` array, or an organised ``(H, W, k)`` one (kept as ``Scan.organised``). Columns 0-2 are x, y, z; with k >= 6, columns 3-5 are r, g, b if
   their values can be colours (0-255 or 0-1; else ``c3``-``c5``, with a warning); further
   columns are kept as ``c6``, ``c7``, ... and become labels with
   ``--fields instance=7,semantic=6``.
 - NPZ: named arrays: coordinates as ``xyz``/``coord``/``points``/``positions`` (N, 3), colours as
   ``rgb``/``color``/``colors`` (N, 3), labels as ``instance``/``semantic`` (and the usual aliases),
-  optional ``class_names``; every other (N,) or (N, k) array is kept as an extra field.
+  optional ``class_names`` and ``organised`` (width, height; or coordinates as ``(H, W, 3)``);
+  every other (N,) or (N, k) array is kept as an extra field.
 """
 
 from __future__ import annotations
@@ -39,12 +40,19 @@ def _load(path: Path, **kw):
 
 
 def read_npy(path: Path, fields: FieldMap | None = None) -> Scan:
+    """An ``(N, k)`` array, or an organised ``(H, W, k)`` one (a depth camera's image), k >= 3."""
     array = _load(path)
+    organised = None
+    if array.ndim == 3 and array.shape[2] >= 3:
+        organised = (array.shape[1], array.shape[0])
+        array = array.reshape(-1, array.shape[2])
     if array.ndim != 2 or array.shape[1] < 3:
-        raise InputError(f"expected an (N, 3+) array, got shape {array.shape}", path)
+        raise InputError(f"expected an (N, 3+) or organised (H, W, 3+) array, got shape {array.shape}", path)
     if array.dtype.names or not np.issubdtype(array.dtype, np.number):
         raise InputError(f"expected a plain numeric array, got {array.dtype}", path)
-    return scan_from_columns(unnamed_columns(array, source=path), path, fields)
+    scan = scan_from_columns(unnamed_columns(array, source=path), path, fields)
+    scan.organised = organised if organised and organised[0] * organised[1] == scan.num_points else None
+    return scan
 
 
 def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
@@ -54,8 +62,15 @@ def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
     if key is None:
         raise InputError(f"NPZ has no coordinates (expected one of {', '.join(XYZ_KEYS)})", path)
     xyz = arrays.pop(key)
+    organised = _organised(arrays.pop(ORGANISED_KEY, None))
+    if xyz.ndim == 3 and xyz.shape[2] == 3:  # an organised (H, W, 3) cloud: its arrays (H, W, ...)
+        height, width = xyz.shape[:2]
+        organised = (width, height)
+        arrays = {k: v.reshape(height * width, *v.shape[2:]) if v.shape[:2] == (height, width) else v
+                  for k, v in arrays.items()}
+        xyz = xyz.reshape(-1, 3)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
-        raise InputError(f"{key!r} must be (N, 3), got {xyz.shape}", path)
+        raise InputError(f"{key!r} must be (N, 3) or (H, W, 3), got {xyz.shape}", path)
     class_names = None
     if "class_names" in arrays:
         class_names = [str(c) for c in arrays.pop("class_names").tolist()]
@@ -78,11 +93,23 @@ def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
             multi[name] = values.reshape(len(values), -1)
     scan = scan_from_columns(columns, path, fields, class_names=class_names)
     scan.extra.update(multi)
+    scan.organised = organised if organised and organised[0] * organised[1] == scan.num_points else None
     return scan
 
 
-def write_npz(path: Path, columns: dict[str, np.ndarray], class_names: list[str] | None = None) -> None:
-    """Compressed NPZ: ``xyz`` (source precision), ``rgb`` uint8, and every other column by name."""
+ORGANISED_KEY = "organised"  # NPZ: (width, height) of an organised cloud
+
+
+def _organised(value: np.ndarray | None) -> tuple[int, int] | None:
+    if value is None or value.shape != (2,) or not np.issubdtype(value.dtype, np.integer):
+        return None
+    return int(value[0]), int(value[1])
+
+
+def write_npz(path: Path, columns: dict[str, np.ndarray], class_names: list[str] | None = None,
+              organised: tuple[int, int] | None = None) -> None:
+    """Compressed NPZ: ``xyz`` (source precision), ``rgb`` uint8, every other column by name, and
+    an organised cloud's ``organised`` (width, height)."""
     cols = dict(columns)
     arrays: dict[str, np.ndarray] = {"xyz": np.stack([cols.pop("x"), cols.pop("y"), cols.pop("z")], axis=1)}
     if all(k in cols for k in ("red", "green", "blue")):
@@ -90,6 +117,8 @@ def write_npz(path: Path, columns: dict[str, np.ndarray], class_names: list[str]
     arrays.update(cols)
     if class_names is not None:
         arrays["class_names"] = np.array(class_names, dtype=str)
+    if organised is not None:
+        arrays[ORGANISED_KEY] = np.array(organised, dtype=np.int64)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     path.write_bytes(buffer.getvalue())

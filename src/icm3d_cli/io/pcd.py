@@ -1,5 +1,5 @@
-"""PCD: ascii and binary read here, binary_compressed (LZF) and binary writing through Open3D's
-tensor I/O, ASCII writing here; every attribute kept.
+"""PCD: written here (binary or ascii), ascii and binary read here, binary_compressed (LZF)
+read through Open3D's tensor I/O; every attribute kept, an organised cloud's WIDTH x HEIGHT too.
 
 Reading follows PCL's layouts: padding fields ``_`` skipped, a field of COUNT k as k columns, a
 packed ``rgb``/``rgba`` (TYPE F or U; PCL's ASCII writer prints a float-typed one as its bits'
@@ -266,32 +266,60 @@ def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
     if not np.allclose(header.viewpoint, IDENTITY_VIEWPOINT):
         log.warning("%s: its VIEWPOINT %s is not applied: the points are read as stored", path,
                     " ".join(f"{v:g}" for v in header.viewpoint))
-    return scan_from_columns(columns, path, fields)
+    scan = scan_from_columns(columns, path, fields)
+    if header.height > 1 and scan.num_points == header.points:
+        scan.organised = (header.width, header.height)
+    return scan
 
 
-def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -> None:
-    """Binary PCD through Open3D by default; ``ascii``: text, written here, as Open3D's writer
-    keeps 10 significant digits (a UTM coordinate would lose half a millimetre)."""
-    if ascii:
-        write_ascii_pcd(path, columns)
-        return
-    o3d = _open3d()
+def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
+              organised: tuple[int, int] | None = None) -> None:
+    """PCD v0.7, binary (or ``ascii``), written here in Open3D's layout (:func:`pcd_layout`);
+    ``organised`` (width, height) sets WIDTH and HEIGHT, else the cloud is one row. ASCII values
+    carry the digits that give them back exactly (Open3D's writer kept 10: half a millimetre off
+    on UTM coordinates)."""
+    out = pcd_layout(columns)
+    n = len(out["x"])
+    width, height = organised if organised and organised[0] * organised[1] == n else (n, 1)
+    types = [_pcd_type(v) for v in out.values()]
+    header = "\n".join([
+        "# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7",
+        "FIELDS " + " ".join(out), "SIZE " + " ".join(str(t[1]) for t in types),
+        "TYPE " + " ".join(t[0] for t in types), "COUNT " + " ".join("1" for _ in types),
+        f"WIDTH {width}", f"HEIGHT {height}", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}",
+        "DATA " + ("ascii" if ascii else "binary")]) + "\n"
+    values = list(out.values())
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        if not ascii:
+            record = np.dtype({"names": [f"f{j}" for j in range(len(values))],
+                               "formats": [v.dtype.newbyteorder("<") for v in values]})
+            rows = np.empty(n, record)
+            for j, v in enumerate(values):
+                rows[f"f{j}"] = v
+            f.write(rows.tobytes())
+            return
+        line = " ".join(t[2] for t in types) + "\n"
+        for start in range(0, n, ASCII_CHUNK):
+            chunk = zip(*(v[start:start + ASCII_CHUNK].tolist() for v in values))
+            f.write("".join(line % row for row in chunk).encode("ascii"))
+
+
+ASCII_CHUNK = 200_000
+
+
+def pcd_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The PCD fields of a scan's columns, as Open3D lays them out: x y z, the normals, the
+    colours packed into one uint32 ``rgb``, then the other fields in their order (bools as uint8)."""
     cols = scalar_columns(columns)
-    cloud = o3d.t.geometry.PointCloud()
-    xyz = np.stack([cols.pop("x"), cols.pop("y"), cols.pop("z")], axis=1)
-    cloud.point.positions = o3d.core.Tensor(np.ascontiguousarray(xyz))
-    if all(k in cols for k in ("red", "green", "blue")):
-        rgb = np.stack([cols.pop("red"), cols.pop("green"), cols.pop("blue")], axis=1)
-        cloud.point.colors = o3d.core.Tensor(np.ascontiguousarray(rgb.astype(np.uint8)))
+    out: dict[str, np.ndarray] = {k: cols.pop(k) for k in ("x", "y", "z")}
     if all(k in cols for k in NORMAL_NAMES):
-        normals = np.stack([cols.pop(k) for k in NORMAL_NAMES], axis=1)
-        cloud.point.normals = o3d.core.Tensor(np.ascontiguousarray(normals))
-    for name, values in cols.items():
-        if values.dtype == np.bool_:
-            values = values.astype(np.uint8)
-        setattr(cloud.point, name, o3d.core.Tensor(np.ascontiguousarray(values.reshape(-1, 1))))
-    if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=ascii):
-        raise OSError(f"Open3D could not write {path}")
+        out.update({k: cols.pop(k) for k in NORMAL_NAMES})
+    if all(k in cols for k in ("red", "green", "blue")):
+        r, g, b = (np.clip(cols.pop(k), 0, 255).astype(np.uint32) for k in ("red", "green", "blue"))
+        out["rgb"] = (r << 16) | (g << 8) | b
+    out.update({k: v.astype(np.uint8) if v.dtype == np.bool_ else v for k, v in cols.items()})
+    return out
 
 
 def _pcd_type(values: np.ndarray) -> tuple[str, int, str]:
@@ -301,30 +329,3 @@ def _pcd_type(values: np.ndarray) -> tuple[str, int, str]:
     if kind == "f":
         return "F", size, "%.17g" if size > 4 else "%.9g"
     return ("U" if kind in "ub" else "I"), size, "%d"
-
-
-def write_ascii_pcd(path: Path, columns: dict[str, np.ndarray], chunk: int = 200_000) -> None:
-    """ASCII PCD (v0.7) laid out as Open3D writes it: x y z, normals, colours packed into one
-    uint32 ``rgb``, then the other fields in their order; every value printed exactly."""
-    cols = scalar_columns(columns)
-    out: dict[str, np.ndarray] = {k: cols.pop(k) for k in ("x", "y", "z")}
-    if all(k in cols for k in NORMAL_NAMES):
-        out.update({k: cols.pop(k) for k in NORMAL_NAMES})
-    if all(k in cols for k in ("red", "green", "blue")):
-        r, g, b = (np.clip(cols.pop(k), 0, 255).astype(np.uint32) for k in ("red", "green", "blue"))
-        out["rgb"] = (r << 16) | (g << 8) | b
-    out.update({k: v.astype(np.uint8) if v.dtype == np.bool_ else v for k, v in cols.items()})
-    types = [_pcd_type(v) for v in out.values()]
-    n = len(out["x"])
-    header = "\n".join([
-        "# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7",
-        "FIELDS " + " ".join(out), "SIZE " + " ".join(str(t[1]) for t in types),
-        "TYPE " + " ".join(t[0] for t in types), "COUNT " + " ".join("1" for _ in types),
-        f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}", "DATA ascii"]) + "\n"
-    line = " ".join(t[2] for t in types) + "\n"
-    values = list(out.values())
-    with open(path, "w", encoding="ascii", newline="\n") as f:
-        f.write(header)
-        for start in range(0, n, chunk):
-            rows = zip(*(v[start:start + chunk].tolist() for v in values))
-            f.write("".join(line % row for row in rows))

@@ -44,7 +44,22 @@ def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
     dropped += [f"element {e.name!r}" for e in ply.elements if e.name != "vertex"]
     if dropped:
         log.warning("%s: %s not read (only the vertices' scalar properties are)", path, ", ".join(dropped))
-    return scan_from_columns(columns, path, fields)
+    scan = scan_from_columns(columns, path, fields)
+    scan.organised = organised_from_comments(ply.comments, scan.num_points)
+    return scan
+
+
+ORGANISED_COMMENT = "icm3d organised"  # "icm3d organised W H": the cloud's (width, height)
+
+
+def organised_from_comments(comments: list[str], n: int) -> tuple[int, int] | None:
+    for comment in comments:
+        words = comment.split()
+        if " ".join(words[:2]) == ORGANISED_COMMENT and len(words) == 4 and all(w.isdigit() for w in words[2:]):
+            width, height = int(words[2]), int(words[3])
+            if width * height == n:
+                return width, height
+    return None
 
 
 def _ply_dtype(values: np.ndarray) -> np.ndarray:
@@ -63,7 +78,10 @@ def _ply_dtype(values: np.ndarray) -> np.ndarray:
     raise TypeError(f"cannot store {values.dtype} in PLY")
 
 
-def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -> None:
+def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
+              organised: tuple[int, int] | None = None) -> None:
+    """Binary little-endian (or ``ascii``) PLY of the columns; an organised cloud's width and
+    height go into a comment (``icm3d organised W H``), which PLY has no field for."""
     from plyfile import PlyData, PlyElement
 
     converted = {name: _ply_dtype(np.asarray(v)) for name, v in scalar_columns(columns).items()}
@@ -72,4 +90,5 @@ def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False) -
     for name, values in converted.items():
         record[name] = values
     element = PlyElement.describe(record, "vertex")
-    PlyData([element], text=ascii, byte_order="<", comments=["written by icm3d"]).write(str(path))
+    comments = ["written by icm3d"] + ([f"{ORGANISED_COMMENT} {organised[0]} {organised[1]}"] if organised else [])
+    PlyData([element], text=ascii, byte_order="<", comments=comments).write(str(path))

@@ -117,13 +117,13 @@ def write_scan(
         if fmt == "ply":
             from icm3d_cli.io.ply import write_ply
 
-            write_ply(tmp, columns, ascii=ascii)
+            write_ply(tmp, columns, ascii=ascii, organised=scan.organised)
         elif fmt == "npz":
             from icm3d_cli.io.arrays import write_npz
 
-            write_npz(tmp, columns, scan.class_names)
+            write_npz(tmp, columns, scan.class_names, organised=scan.organised)
         else:
             from icm3d_cli.io.pcd import write_pcd
 
-            write_pcd(tmp, columns, ascii=ascii)
+            write_pcd(tmp, columns, ascii=ascii, organised=scan.organised)
     return path
