@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from icm3d_cli.cli.app import app
 from icm3d_cli.io import read_scan, write_scan
+from icm3d_cli.scan import Scan
 from tests.pipeline.test_segment_models import box_room, make_model_folder
 
 runner = CliRunner()
@@ -416,3 +417,48 @@ def test_the_real_entry_point_exits_with_the_right_code_after_torch_is_loaded(tm
                           timeout=300)
     assert some.returncode == 1 and "bad.ply" in some.stderr
     assert json.loads((tmp_path / "out2" / "summary.json").read_text())["num_failed"] == 1
+
+
+def test_up_turns_a_camera_frame_cloud_upright_and_outputs_keep_its_coordinates(tmp_path, model):
+    """The same room stored in a depth camera's frame (x right, y down, z forward) with ``--up -y``
+    gives the network what the z-up file gives it (coordinates on a 1/1024 m grid: every step
+    exact), so the labels are the same; without it they are not. An organised cloud taken as
+    z-up is hinted at."""
+    from icm3d_cli.errors import UsageError
+    from icm3d_cli.pipeline.segment import UP_ROTATIONS, up_rotation, upright
+
+    named = {up: np.eye(3)[["xyz".index(up[-1])]][0] * (-1.0 if up.startswith("-") else 1.0) for up in UP_ROTATIONS}
+    tilted = {"0,-0.8,-0.6": np.array([0, -0.8, -0.6]), "1,2,3": np.array([1.0, 2, 3]) / np.sqrt(14),
+              "0,0,-2": np.array([0, 0, -1.0]), "0.3,0,-1": np.array([0.3, 0, -1]) / np.sqrt(1.09)}
+    for up, axis in {**named, **tilted}.items():  # proper rotations taking the file's up to +z
+        r = up_rotation(up)
+        assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0) and np.allclose(r @ axis, [0, 0, 1]), up
+    assert np.array_equal(up_rotation("-y"), np.asarray(UP_ROTATIONS["-y"], dtype=np.float64))
+    for bad in ("w", "0,0,0", "1,2", "a,b,c", "nan,0,1"):
+        with pytest.raises(UsageError, match="--up must be"):
+            up_rotation(bad)
+    scan, _, _ = box_room(seed=3, room=(2.0, 1.5), boxes=3, density=1000.0, encode=False)
+    scan.xyz = np.round(scan.xyz.astype(np.float64) * 1024) / 1024
+    write_scan(tmp_path / "upright.ply", scan)
+    camera = Scan(xyz=scan.xyz @ np.asarray(UP_ROTATIONS["-y"], dtype=np.float64), rgb=scan.rgb)
+    assert np.array_equal(upright(camera.xyz, "-y"), scan.xyz)
+    write_scan(tmp_path / "camera.ply", camera)
+    for name, extra in (("upright", []), ("camera", ["--up", "-y"])):
+        assert run("segment", tmp_path / f"{name}.ply", "-m", model, "-o", tmp_path / name, *extra).exit_code == 0
+    plain = run("segment", tmp_path / "camera.ply", "-m", model, "-o", tmp_path / "plain")
+    assert plain.exit_code == 0
+    a, b, c = (read_scan(tmp_path / d / f"{f}.icm3d.ply") for d, f in (("upright", "upright"), ("camera", "camera"), ("plain", "camera")))
+    assert len(np.unique(a.semantic)) > 1 and np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
+    assert not np.array_equal(a.semantic, c.semantic)
+    assert np.array_equal(b.xyz, camera.xyz)  # the output keeps the file's own frame
+    doc = json.loads((tmp_path / "camera" / "camera.icm3d.json").read_text())
+    assert doc["settings"]["up"] == "-y"
+    assert run("segment", tmp_path / "camera.ply", "--up", "w").exit_code == 2
+    height = 10
+    width = camera.num_points // height
+    image = np.concatenate([camera.xyz, camera.rgb], axis=1)[: height * width].reshape(height, width, 6)
+    np.save(tmp_path / "frame.npy", image)  # an organised (H, W, 6) depth-camera array
+    hinted = run("segment", tmp_path / "frame.npy", "-m", model, "-o", tmp_path / "frame")
+    assert hinted.exit_code == 0 and f"organised {width} x {height} cloud" in hinted.stderr and "--up -y" in hinted.stderr
+    told = run("segment", tmp_path / "frame.npy", "-m", model, "-o", tmp_path / "frame2", "--up", "-y")
+    assert told.exit_code == 0 and "organised" not in told.stderr

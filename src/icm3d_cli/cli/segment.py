@@ -83,6 +83,7 @@ def segment(
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
     precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,
+    up: Annotated[str, typer.Option("--up", help="The file's up: z, -y for a level depth camera's frame (x right, y down, z forward), y, x, -x, -z, or a direction X,Y,Z in the file's coordinates (a tilted camera's up, from its pose). Outputs keep the input's coordinates.")] = "z",
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields of the input: instance=NAME,semantic=NAME.")] = None,
 ) -> None:
     """Segment scans into object instances.
@@ -106,7 +107,7 @@ def segment(
         from icm3d_cli.pipeline.segment_batch import BatchOptions, plan_jobs
 
         options = SegmentOptions(block_size=block_size, stride=stride, score_threshold=score_threshold, nms_iou=nms_iou,
-                                 min_points=min_points, scan_min_points=scan_min_points, voxel_size=voxel_size, scale=scale)
+                                 min_points=min_points, scan_min_points=scan_min_points, voxel_size=voxel_size, scale=scale, up=up)
         batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
                              color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads,
                              block_workers=block_workers or 0)

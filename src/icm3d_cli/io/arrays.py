@@ -44,7 +44,7 @@ def read_npy(path: Path, fields: FieldMap | None = None) -> Scan:
     array = _load(path)
     organised = None
     if array.ndim == 3 and array.shape[2] >= 3:
-        organised = (array.shape[1], array.shape[0])
+        organised = (array.shape[1], array.shape[0]) if array.shape[0] > 1 else None  # one row: no image
         array = array.reshape(-1, array.shape[2])
     if array.ndim != 2 or array.shape[1] < 3:
         raise InputError(f"expected an (N, 3+) or organised (H, W, 3+) array, got shape {array.shape}", path)
@@ -65,7 +65,7 @@ def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
     organised = _organised(arrays.pop(ORGANISED_KEY, None))
     if xyz.ndim == 3 and xyz.shape[2] == 3:  # an organised (H, W, 3) cloud: its arrays (H, W, ...)
         height, width = xyz.shape[:2]
-        organised = (width, height)
+        organised = (width, height) if height > 1 else None
         arrays = {k: v.reshape(height * width, *v.shape[2:]) if v.shape[:2] == (height, width) else v
                   for k, v in arrays.items()}
         xyz = xyz.reshape(-1, 3)

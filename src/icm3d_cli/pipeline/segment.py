@@ -51,8 +51,10 @@ class SegmentOptions:
     """Inference settings; ``None`` means the model's own default (block size, stride, score
     threshold, NMS IoU, minimum instance size, voxel size; the model's voxel size scales with
     ``block_size`` when that is overridden).
-    ``scale`` multiplies the coordinates before processing (0.001 for millimetres); outputs keep
-    the input's own coordinates. ``pad_blocks`` runs sparse windows through the network on all
+    ``scale`` multiplies the coordinates before processing (0.001 for millimetres) and ``up``
+    names the file's axis that points up (``-y`` for a depth camera's frame, z forward and y
+    down; :func:`upright` turns it to +z, as the models were trained); outputs keep the input's
+    own coordinates. ``pad_blocks`` runs sparse windows through the network on all
     their padded rows (the reference; by default each sample runs alone on its distinct points,
     with the same predictions: :mod:`.windows`; ``batch_size`` then does not apply)."""
 
@@ -69,6 +71,7 @@ class SegmentOptions:
     pad_blocks: bool = False
     seed: int = 0
     scale: float = 1.0
+    up: str = "z"
 
     @classmethod
     def from_options(cls, **options: Any) -> SegmentOptions:
@@ -84,6 +87,9 @@ class SegmentOptions:
         for f in fields(self):
             value = getattr(self, f.name)
             if value is None and f.default is None:
+                continue
+            if f.name == "up":
+                up_rotation(value)  # a usage error unless an axis name or a direction
                 continue
             if f.name == "pad_blocks":
                 ok = isinstance(value, (bool, np.bool_))
@@ -134,6 +140,7 @@ class SegmentOptions:
             "merge_voxel_size": self.merge_voxel_size,
             "merge_overlap": self.merge_overlap,
             "scale": self.scale,
+            "up": self.up,
             "seed": self.seed,
             "precision": model.precision,
         }
@@ -205,6 +212,47 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarr
     return first[order], rank[owner.reshape(-1)]
 
 
+# The proper rotation (rows: the network's x, y, z in the file's axes) that turns the named axis of
+# a file up, to +z: "-y" for a camera frame (x right, y down, z forward).
+UP_ROTATIONS: dict[str, tuple[tuple[int, int, int], ...]] = {
+    "z": ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
+    "-z": ((1, 0, 0), (0, -1, 0), (0, 0, -1)),
+    "y": ((1, 0, 0), (0, 0, -1), (0, 1, 0)),
+    "-y": ((1, 0, 0), (0, 0, 1), (0, -1, 0)),
+    "x": ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
+    "-x": ((0, 0, 1), (0, 1, 0), (-1, 0, 0)),
+}
+
+
+def up_rotation(up: object) -> np.ndarray:
+    """The rotation ``(3, 3)`` float64 that turns the file's up direction to +z: ``up`` an axis
+    name of :data:`UP_ROTATIONS`, or a direction ``"X,Y,Z"`` in the file's coordinates (a tilted
+    camera's up, from its pose), turned by the smallest rotation that takes it to +z."""
+    if isinstance(up, str) and up.strip() in UP_ROTATIONS:
+        return np.asarray(UP_ROTATIONS[up.strip()], dtype=np.float64)
+    try:
+        u = np.array([float(v) for v in str(up).split(",")], dtype=np.float64)
+    except ValueError:
+        u = np.zeros(0)
+    if u.shape != (3,) or not np.isfinite(u).all() or np.linalg.norm(u) == 0:
+        raise UsageError(f"--up must be an axis ({', '.join(UP_ROTATIONS)}) or a direction X,Y,Z in the file's "
+                         f"coordinates, got {up!r}")
+    u /= np.linalg.norm(u)
+    v, c = np.cross(u, [0.0, 0.0, 1.0]), float(u[2])
+    if c < -1 + 1e-12:  # straight down: half a turn about x
+        return np.asarray(UP_ROTATIONS["-z"], dtype=np.float64)
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + k + k @ k / (1.0 + c)  # Rodrigues' formula for u -> z
+
+
+def upright(xyz: np.ndarray, up: str) -> np.ndarray:
+    """``xyz (N, 3)`` turned so that the file's ``up`` is +z (exact for an axis name: the
+    rotation only swaps and negates coordinates)."""
+    if up == "z":
+        return xyz
+    return xyz @ up_rotation(up).astype(xyz.dtype).T
+
+
 def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
     """Per-axis extent ``(3,)`` float64 of the finite rows of ``xyz`` times ``scale``; None if none is finite."""
     mask = np.isfinite(xyz).all(axis=1)
@@ -231,15 +279,16 @@ def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
 
 
 def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name: str, scale: float = 1.0,
-               tabletop_model: str = TABLETOP_MODEL, room_model: str = DEFAULT_MODEL) -> str | None:
+               tabletop_model: str = TABLETOP_MODEL, room_model: str = DEFAULT_MODEL, up: str = "z") -> str | None:
     """A hint when the scan's extent (times ``scale``) and the model's blocks are of different
     worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 3 m across and
     1.5 m high (a table seen from a robot's camera, floor around it included; a room's walls stand
     higher), whose objects would be a few voxels each, or a smaller-block model on a scan over
-    8 m across; else None."""
+    8 m across; else None. ``up``: the file's axis that points up."""
     extent = finite_extent(xyz, scale)
     if extent is None:
         return None
+    extent = np.abs(up_rotation(up)) @ extent  # across the floor, and high (an upper bound when tilted)
     widest = float(extent[:2].max())
     size = f"{extent[0]:.1f} x {extent[1]:.1f} m"
     blocks = f"{block_size:g} m blocks thinned to {voxel_size * 100:g} cm"
@@ -273,13 +322,26 @@ def coarse_float_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
             f"fine detail is already lost; store such coordinates as doubles (PLY double, LAS), or subtract an offset first")
 
 
-def scan_warnings(xyz: np.ndarray, model: Model, options: SegmentOptions) -> list[str]:
+def scan_warnings(xyz: np.ndarray, model: Model, options: SegmentOptions,
+                  organised: tuple[int, int] | None = None) -> list[str]:
     """What segment warns of before it runs on ``xyz``: units that do not look like metres, a
-    model made for another scale of scene, coordinates stored too coarsely."""
+    model made for another scale of scene, coordinates stored too coarsely, and an organised
+    cloud (a depth camera's image, ``organised``) taken as z-up."""
     found = [unit_warning(xyz, options.scale) or scale_hint(xyz, options.block_config(model).block_size,
-                                                             options.voxel(model), model.name, options.scale),
-             coarse_float_warning(xyz, options.scale)]
+                                                             options.voxel(model), model.name, options.scale,
+                                                             up=options.up),
+             coarse_float_warning(xyz, options.scale), camera_frame_hint(organised, options.up)]
     return [message for message in found if message]
+
+
+def camera_frame_hint(organised: tuple[int, int] | None, up: str) -> str | None:
+    """A depth camera's organised cloud is usually in the camera's frame (z forward, y down),
+    while the models expect z up: a hint unless ``--up`` was given."""
+    if organised is None or up != "z":
+        return None
+    return (f"it is an organised {organised[0]} x {organised[1]} cloud (a depth camera's image), usually in the "
+            "camera's frame (x right, y down, z forward), while the models expect z up: if so, pass --up -y for a "
+            "level camera, or --up X,Y,Z (the up direction in the camera's coordinates, from its pose) for a tilted one")
 
 
 def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
@@ -351,6 +413,9 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     local = scan.local_xyz()[finite]
     if options.scale != 1.0:
         local = (local.astype(np.float64) * options.scale).astype(np.float32)
+    if options.up != "z":
+        local = upright(local, options.up)
+        local -= local.min(axis=0)
     check_area(local, options.block_config(model))
     keep, owner = voxel_thin(local, options.voxel(model))
     sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])

@@ -29,7 +29,7 @@ import numpy as np
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
 from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
-from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan
+from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
 
 if TYPE_CHECKING:
     from icm3d_cli.pipeline.block_workers import BlockWorkers
@@ -271,7 +271,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     try:
         scan = read_scan(job.input, fields=batch.fields)
         result.points = scan.num_points
-        for message in scan_warnings(scan.xyz, model, options):
+        for message in scan_warnings(scan.xyz, model, options, scan.organised):
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress, workers)
         result.instances = len(segmentation.instances)
@@ -279,7 +279,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
         if job.png is not None:
             from icm3d_cli.render import label_colours, render_views
 
-            render_views(scan.xyz, label_colours(segmentation.instance), job.png,
+            render_views(upright(scan.xyz, options.up), label_colours(segmentation.instance), job.png,  # seen z-up
                          title=f"{job.input.name}: {len(segmentation.instances)} instances", overwrite=True)
         timings["total"] = time.perf_counter() - t0
         settings = options.resolved(model) | {"color_by": batch.color_by}
