@@ -183,13 +183,18 @@ def shipped_config_names() -> list[str]:
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
+    given = str(path)
     path = config_path(path)
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         names = shipped_config_names()
-        hint = f" (shipped configs, by name: {', '.join(names)})" if names else ""
-        raise UsageError(f"no such config file {path}{hint}") from None
+        stem = Path(given).name.removesuffix(".toml")
+        if stem in names and given.startswith((".", "~")):
+            hint = f" (written as a path, it means that file only; the shipped config is -c {stem})"
+        else:
+            hint = f" (shipped configs, by name: {', '.join(names)})" if names else ""
+        raise UsageError(f"no such config file {given}{hint}") from None
     except IsADirectoryError:
         raise UsageError(f"config {path} is a folder, not a TOML file") from None
     except tomllib.TOMLDecodeError as e:

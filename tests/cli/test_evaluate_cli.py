@@ -44,7 +44,9 @@ def test_scan_key():
     assert scan_key(Path("a/room.icm3d.ply")) == "room"
     assert scan_key(Path("b/room.ply")) == "room"
     assert scan_key(Path("b/room.v2.npz")) == "room.v2"
-    assert scan_key(Path("c/room.colored.ply")) == "room"  # export --to colored-ply
+    assert scan_key(Path("c/room.colored.ply"), prediction=True) == "room"  # export --to colored-ply
+    assert scan_key(Path("c/room.colored.ply")) == "room.colored"  # ground truth of that name
+    assert scan_key(Path("c/room.colored.icm3d.ply"), prediction=True) == "room.colored"
 
 
 def test_perfect_prediction_scores_one(dataset):

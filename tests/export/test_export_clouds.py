@@ -359,8 +359,11 @@ def test_no_s3dis_annotation_holds_a_single_point():
     out = without_single_points([(4, table), (7, chair), (2, door)])  # one lone point: the largest part
     assert [(c, np.flatnonzero(m).tolist()) for c, m in out] == [(4, [0, 1, 2, 5]), (7, [3, 4])]
     assert len(without_single_points([(2, door)])) == 1  # a one-point scan stays as it is
+    nothing = np.zeros(10, bool)  # an instance whose points are all non-finite: no empty file
+    out = without_single_points([(4, table), (5, nothing), (7, chair)])
+    assert [(c, np.flatnonzero(m).tolist()) for c, m in out] == [(4, [0, 1, 2]), (7, [3, 4])]
     parts = [(4, table), (7, chair)]
-    assert without_single_points(parts) is parts
+    assert without_single_points(parts) == parts
 
 
 def test_s3dis_export_of_stray_points_reads_back_with_loadtxt(labelled, tmp_path):

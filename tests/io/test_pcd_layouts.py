@@ -173,7 +173,12 @@ def test_binary_pcd_written_here_reads_in_open3d_as_its_own(tmp_path):
     for name in ours.point:
         assert ours.point[name].dtype == theirs.point[name].dtype, name
         assert np.array_equal(ours.point[name].numpy(), theirs.point[name].numpy()), name
-    assert np.array_equal(ours.point.colors.numpy(), scan.rgb)
+    assert np.array_equal(ours.point.colors.numpy(), scan.rgb)  # and every value is the scan's own
+    assert np.array_equal(ours.point.positions.numpy(), scan.xyz)
+    assert np.array_equal(ours.point.instance.numpy().ravel(), scan.instance)
+    assert np.array_equal(ours.point.semantic.numpy().ravel(), scan.semantic)
+    assert np.array_equal(ours.point.ring.numpy().ravel(), scan.extra["ring"])
+    assert np.array_equal(ours.point.normals.numpy(), np.stack([scan.extra[f"normal_{a}"] for a in "xyz"], axis=1))
     legacy = o3d.io.read_point_cloud(str(tmp_path / "ours.pcd"))
     assert np.allclose(np.asarray(legacy.points), scan.xyz) and np.allclose(np.asarray(legacy.colors) * 255, scan.rgb)
 
@@ -189,3 +194,60 @@ def test_an_organised_depth_image_array_reads_row_by_row(tmp_path):
     scan = read_scan(tmp_path / "frame.npz")
     assert scan.organised == (W, H)
     _check(scan, xyz, rgb)
+
+
+def _ascii(tmp_path, name, fields, sizes, types, rows, points=None, extra_header=""):
+    n = len(rows) if points is None else points
+    text = ("VERSION 0.7\n" f"FIELDS {' '.join(fields)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
+            f"COUNT {' '.join('1' for _ in fields)}\n{extra_header}POINTS {n}\nDATA ascii\n" + "".join(r + "\n" for r in rows))
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_ascii_pcd_edge_cases_read_exactly_or_are_input_errors(tmp_path):
+    """64-bit integers beyond float64's 2^53 read exactly; a header with POINTS but no WIDTH
+    (PCD 0.5/0.6) is one row; a VIEWPOINT of the wrong length is ignored; an integer field
+    holding nan or a fraction, and a number NumPy cannot parse, are input errors."""
+    big = _ascii(tmp_path, "big.pcd", ["x", "y", "z", "id", "t"], [4, 4, 4, 8, 8], ["F", "F", "F", "U", "I"],
+                 ["1 2 3 9007199254740993 -9223372036854775808", "4 5 6 18446744073709551615 1700000000123456789"],
+                 extra_header="WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0\n")
+    scan = read_scan(big)
+    assert scan.extra["id"].dtype == np.uint64 and scan.extra["id"].tolist() == [9007199254740993, 2**64 - 1]
+    assert scan.extra["t"].tolist() == [-2**63, 1700000000123456789]
+    assert scan.num_points == 2 and scan.organised is None
+    from icm3d_cli.io import write_scan
+
+    again = read_scan(write_scan(tmp_path / "again.pcd", scan, ascii=True))
+    assert again.extra["id"].tolist() == scan.extra["id"].tolist() and again.extra["t"].tolist() == scan.extra["t"].tolist()
+    for name, value, message in (("nan", "nan", "not a whole number"), ("frac", "1.5", "not a whole number"),
+                                 ("under", "1_0", "not a number"), ("big", "99999999999", "not a whole number")):
+        path = _ascii(tmp_path, f"{name}.pcd", ["x", "y", "z", "instance"], [4, 4, 4, 4], ["F", "F", "F", "I"],
+                      ["1 2 3 1", f"4 5 6 {value}"])
+        with pytest.raises(InputError, match=message):
+            read_scan(path)
+    empty = tmp_path / "empty.pcd"
+    empty.write_bytes(_header(["x", "y", "z"], [4] * 3, ["F"] * 3, [1] * 3, "binary", width=0, height=1))
+    with pytest.raises(InputError, match="no points"):
+        read_scan(empty)
+
+
+def test_the_pcd_writer_stores_what_pcd_can_and_names_what_it_cannot(tmp_path):
+    from icm3d_cli.cli.app import app
+    from icm3d_cli.io import write_scan
+    from icm3d_cli.scan import Scan
+    from typer.testing import CliRunner
+
+    n = 6
+    xyz = np.arange(3 * n, dtype=np.float32).reshape(n, 3)
+    scan = Scan(xyz=xyz, extra={"half": np.arange(n, dtype=np.float16) / 4, "höhe": np.arange(n, dtype=np.int16),
+                                "two words": np.ones(n, np.uint8)})
+    for ascii in (False, True):
+        back = read_scan(write_scan(tmp_path / f"w{int(ascii)}.pcd", scan, ascii=ascii))
+        assert back.extra["half"].dtype == np.float32 and np.array_equal(back.extra["half"], scan.extra["half"])
+        assert np.array_equal(back.extra["höhe"], scan.extra["höhe"]) and "two_words" in back.extra
+    np.savez(tmp_path / "odd.npz", xyz=xyz, c=np.ones(n, complex))
+    for suffix in ("pcd", "ply"):
+        result = CliRunner().invoke(app, ["convert", str(tmp_path / "odd.npz"), str(tmp_path / f"odd.{suffix}")])
+        assert result.exit_code == 3 and f"which {suffix.upper()} cannot store" in result.stderr and "internal" not in result.stderr
+        assert not (tmp_path / f"odd.{suffix}").exists() and not list(tmp_path.glob(".odd*"))

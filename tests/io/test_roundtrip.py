@@ -391,3 +391,12 @@ def test_a_ragged_text_cloud_is_a_plain_input_error(tmp_path):
     with pytest.raises(InputError, match="malformed text cloud") as caught:
         read_scan(tmp_path / "bad.txt")
     assert "usecols" not in str(caught.value)
+
+
+def test_big_endian_double_coordinates_stay_double(tmp_path):
+    xyz = (np.array([[512345.678, 5412349.886, 250.125]]) + np.arange(4)[:, None]).astype(">f8")
+    np.save(tmp_path / "be.npy", xyz)
+    np.savez(tmp_path / "be.npz", xyz=xyz)
+    for name in ("be.npy", "be.npz"):
+        scan = read_scan(tmp_path / name)
+        assert scan.xyz.dtype == np.float64 and np.array_equal(scan.xyz, xyz.astype(np.float64)), name

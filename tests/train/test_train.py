@@ -149,7 +149,8 @@ def test_a_shipped_config_is_found_by_name_or_by_its_checkout_path_from_any_fold
     for local in ("./tiny-test", "./tiny-test.toml", "../tiny-test.toml"):  # a path to here means that file only
         assert config_path(local) == Path(local)
     result = runner.invoke(app, ["train", "-c", "./tiny-test", "-o", str(tmp_path / "r")])
-    assert result.exit_code == 2 and "no such config file tiny-test" in result.stderr
+    assert result.exit_code == 2 and "no such config file ./tiny-test (written as a path" in result.stderr
+    assert "-c tiny-test" in result.stderr
     (tmp_path / "tiny-test.toml").write_text("[optim]\nsteps = 5\n")
     assert config_path("./tiny-test.toml") == Path("tiny-test.toml") and config_path("tiny-test.toml") == Path("tiny-test.toml")
 

@@ -427,8 +427,10 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
 def without_single_points(parts: list[tuple[int, np.ndarray]]) -> list[tuple[int, np.ndarray]]:
     """S3DIS annotations ``(class, mask)`` with no file of one point: S3DIS loaders read each with
     ``np.loadtxt``, which gives a one-line file as a 1-D row, and the usual collect script then
-    fails. The points of one-point parts join the clutter (class -1), or a clutter of their own
-    when they are several; a single one left over joins the largest part."""
+    fails. Parts without points are left out (an instance whose points are all non-finite); the
+    points of one-point parts join the clutter (class -1), or a clutter of their own when they are
+    several; a single one left over joins the largest part."""
+    parts = [(c, m) for c, m in parts if np.count_nonzero(m)]
     lone = [m for _, m in parts if np.count_nonzero(m) == 1]
     if not lone or len(parts) == 1:
         return parts

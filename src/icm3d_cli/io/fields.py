@@ -178,7 +178,8 @@ def scan_from_columns(
     xyz_cols = [columns.pop(n) for n in found]  # type: ignore[arg-type]
     # float32 holds integers exactly only up to 2**24: wider integer coordinates (millimetre
     # grids of georeferenced data) need float64, like float64 ones
-    wide = any(c.dtype == np.float64 or (c.dtype.kind in "iu" and c.dtype.itemsize > 2) for c in xyz_cols)
+    wide = any((c.dtype.kind == "f" and c.dtype.itemsize > 4) or (c.dtype.kind in "iu" and c.dtype.itemsize > 2)
+               for c in xyz_cols)  # by kind and size: a big-endian double (">f8") is double too
     dtype = np.float64 if wide else np.float32
     if not all(np.issubdtype(c.dtype, np.number) for c in xyz_cols):
         raise InputError("coordinates are not numeric", path)
@@ -265,6 +266,20 @@ def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict
         out["semantic"] = segmentation.semantic.astype(np.int32)
         out["score"] = segmentation.score.astype(np.float32)
     return out
+
+
+def storable(values: np.ndarray, name: str, fmt: str) -> np.ndarray:
+    """``values`` in a type a PLY or PCD field holds: bools as uint8, half floats as float32;
+    other non-numeric types (text, complex, objects) are an input error naming the field."""
+    if values.dtype == np.bool_:
+        return values.astype(np.uint8)
+    if values.dtype.kind == "f" and values.dtype.itemsize < 4:
+        return values.astype(np.float32)
+    if values.dtype.kind == "f" and values.dtype.itemsize > 8:
+        return values.astype(np.float64)
+    if values.dtype.kind not in "iuf":
+        raise InputError(f"field {name!r} holds {values.dtype} values, which {fmt} cannot store (NPZ can)")
+    return values
 
 
 def scalar_columns(columns: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

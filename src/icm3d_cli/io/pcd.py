@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from icm3d_cli.errors import InputError
-from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns
+from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable
 from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
@@ -69,7 +69,7 @@ def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
     offset = 0
     for raw in data.splitlines(keepends=True):
         offset += len(raw)
-        line = raw.decode("ascii", errors="replace").split("#", 1)[0].split()
+        line = raw.decode("utf-8", errors="replace").split("#", 1)[0].split()
         if line:
             entries[line[0].upper()] = line[1:]
             if line[0].upper() == "DATA":
@@ -85,11 +85,20 @@ def read_header(path: Path) -> PcdHeader:
     try:
         sizes = [int(v) for v in entries.get("SIZE", [])]
         counts = [int(v) for v in entries.get("COUNT", ["1"] * n)]
-        width, height = int(entries["WIDTH"][0]), int(entries.get("HEIGHT", ["1"])[0])
-        points = int(entries["POINTS"][0]) if "POINTS" in entries else width * height
-        viewpoint = tuple(float(v) for v in entries.get("VIEWPOINT", "0 0 0 1 0 0 0".split()))
+        if "WIDTH" in entries:
+            width, height = int(entries["WIDTH"][0]), int(entries.get("HEIGHT", ["1"])[0])
+            points = int(entries["POINTS"][0]) if "POINTS" in entries else width * height
+        else:  # PCD 0.5/0.6 may have POINTS only: one row, as PCL reads it
+            points = int(entries["POINTS"][0])
+            width, height = points, 1
     except (KeyError, IndexError, ValueError):
         raise InputError("PCD header without a valid POINTS (or WIDTH/HEIGHT), SIZE or COUNT", path) from None
+    try:
+        viewpoint = tuple(float(v) for v in entries.get("VIEWPOINT", []))
+    except ValueError:
+        viewpoint = ()
+    if len(viewpoint) != 7:
+        viewpoint = IDENTITY_VIEWPOINT  # absent or malformed: nothing that could be applied anyway
     types = [v.upper() for v in entries.get("TYPE", [])]
     if not n or len(sizes) != n or len(types) != n or len(counts) != n or min(counts) < 1:
         raise InputError(f"PCD header: FIELDS, SIZE, TYPE and COUNT disagree ({n} fields, {len(sizes)} sizes, "
@@ -99,7 +108,7 @@ def read_header(path: Path) -> PcdHeader:
     except KeyError:
         bad = next(f"{t} {s}" for t, s in zip(types, sizes) if (t, s) not in PCD_TYPES)
         raise InputError(f"PCD header: a field of TYPE/SIZE {bad}, which PCD does not define", path) from None
-    if points != width * height:
+    if points < 0 or points != width * height:
         raise InputError(f"PCD header: POINTS {points} is not WIDTH x HEIGHT ({width} x {height})", path)
     data = " ".join(entries.get("DATA", [])).lower()
     if data not in ("ascii", "binary", "binary_compressed"):
@@ -116,14 +125,18 @@ PACKED_COLOURS = ("rgb", "rgba")
 IDENTITY_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 
 
-def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> np.ndarray:
+def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     """The rows of an ASCII PCD as float64 ``(points, values per point)``, parsed ``chunk`` lines
-    at a time with NumPy's C parser. A missing, short or unparsable row is an input error (Open3D
+    at a time with NumPy's C parser, and the fields of 8-byte integers (beyond float64's 2^53)
+    parsed exactly, by field index. A missing, short or unparsable row is an input error (Open3D
     read such files as zeros or whatever memory held)."""
     import itertools
 
     width = sum(header.counts)
+    starts = np.cumsum((0,) + header.counts[:-1])
+    wide = [j for j, t in enumerate(header.types) if t.kind in "iu" and t.itemsize == 8]
     parts: list[np.ndarray] = []
+    exact: dict[int, list[np.ndarray]] = {j: [] for j in wide}
     rows = 0
     with open(path, "rb") as f:
         f.seek(header.offset)
@@ -135,19 +148,47 @@ def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> np.ndar
             if len(wrong):
                 raise InputError(f"data row {rows + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, the "
                                  f"header's fields {width} (truncated or malformed)", path)
-            try:
-                values = np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")
-            except ValueError:
-                block = [line for line in raw if line.strip()]
-                bad = next(i for i, line in enumerate(block) if not all(_is_number(v) for v in line.split()))
-                shown = block[bad].decode("ascii", errors="replace").strip()[:60]
-                raise InputError(f"data row {rows + bad + 1} holds a value that is not a number: {shown!r}", path) from None
+            values = _parse_numbers(text)
+            if values is None or values.size != len(counts) * width:
+                raise InputError(_bad_row_message(raw, rows), path)
             parts.append(values.reshape(-1, width))
+            if wide:
+                tokens = np.array(text.split()).reshape(-1, width)
+                for j in wide:
+                    try:
+                        exact[j].append(tokens[:, starts[j]:starts[j] + header.counts[j]].astype(header.types[j]))
+                    except (ValueError, OverflowError):
+                        raise InputError(f"field {header.fields[j]} ({header.types[j]}) holds a value that is not a "
+                                         "whole number of its type", path) from None
             rows += len(counts)
     if rows != header.points:
         raise InputError(f"the header declares {header.points:,} points but the file holds {rows:,} data rows "
                          "(truncated or malformed)", path)
-    return np.concatenate(parts) if parts else np.zeros((0, width))
+    table = np.concatenate(parts) if parts else np.zeros((0, width))
+    return table, {j: np.concatenate(v) if v else np.zeros((0, header.counts[j]), header.types[j]) for j, v in exact.items()}
+
+
+def _parse_numbers(text: bytes) -> np.ndarray | None:
+    """Every whitespace-separated number of ``text`` (float64), or None if one is not a number
+    (older NumPy warns and stops where newer raises: both are None here)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        try:
+            return np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+
+
+def _bad_row_message(raw: list[bytes], before: int) -> str:
+    block = [line for line in raw if line.strip()]
+    for i, line in enumerate(block):
+        values = _parse_numbers(line)
+        if values is None or values.size != len(line.split()):
+            shown = line.decode("ascii", errors="replace").strip()[:60]
+            return f"data row {before + i + 1} holds a value that is not a number: {shown!r}"
+    return f"data rows {before + 1}-{before + len(block)} hold a value that is not a number"
 
 
 def _values_per_line(text: bytes) -> np.ndarray:
@@ -160,27 +201,28 @@ def _values_per_line(text: bytes) -> np.ndarray:
     return np.bincount(line[starts], minlength=int(newline.sum()) + 1)
 
 
-def _is_number(text: bytes) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> list[np.ndarray]:
     """Each field's values, ``(points, count)``, in its declared type (ascii or binary data)."""
     if header.data == "ascii":
-        table = _ascii_table(path, header, ascii_chunk)
+        table, exact = _ascii_table(path, header, ascii_chunk)
         out, start = [], 0
-        for name, dtype, count in zip(header.fields, header.types, header.counts):
+        for j, (name, dtype, count) in enumerate(zip(header.fields, header.types, header.counts)):
             values = table[:, start:start + count]
             start += count
+            if j in exact:
+                out.append(exact[j])
+                continue
             if name.lower() in PACKED_COLOURS and dtype.kind == "f" and _integral(values):
                 dtype = np.dtype("<u4")  # PCL prints a float-typed packed colour as its 32 bits' integer
             elif name.lower() in PACKED_COLOURS and dtype.kind == "f":
                 values = values.astype("<f4").view("<u4")  # the float itself, printed as a float
                 dtype = np.dtype("<u4")
+            elif dtype.kind in "iu":
+                info = np.iinfo(dtype)
+                whole = np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max)
+                if not whole.all():
+                    bad = float(values[~whole].flat[0])
+                    raise InputError(f"field {name} ({dtype}) holds {bad:g}, not a whole number of its type", path)
             out.append(values.astype(dtype))
         return out
     record = header.record()
@@ -192,7 +234,7 @@ def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> 
     with open(path, "rb") as f:
         f.seek(header.offset)
         records = np.frombuffer(f.read(need), dtype=record, count=header.points)
-    return [records[f"f{j}"].reshape(header.points, -1) for j in range(len(header.fields))]
+    return [records[f"f{j}"].reshape(header.points, c) for j, c in enumerate(header.counts)]
 
 
 def _integral(values: np.ndarray) -> bool:
@@ -290,7 +332,7 @@ def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
         "DATA " + ("ascii" if ascii else "binary")]) + "\n"
     values = list(out.values())
     with open(path, "wb") as f:
-        f.write(header.encode("ascii"))
+        f.write(header.encode("utf-8"))
         if not ascii:
             record = np.dtype({"names": [f"f{j}" for j in range(len(values))],
                                "formats": [v.dtype.newbyteorder("<") for v in values]})
@@ -311,15 +353,20 @@ ASCII_CHUNK = 200_000
 def pcd_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The PCD fields of a scan's columns, as Open3D lays them out: x y z, the normals, the
     colours packed into one uint32 ``rgb``, then the other fields in their order (bools as uint8)."""
-    cols = scalar_columns(columns)
+    cols = {_field_name(k): storable(v, k, "PCD") for k, v in scalar_columns(columns).items()}
     out: dict[str, np.ndarray] = {k: cols.pop(k) for k in ("x", "y", "z")}
     if all(k in cols for k in NORMAL_NAMES):
         out.update({k: cols.pop(k) for k in NORMAL_NAMES})
     if all(k in cols for k in ("red", "green", "blue")):
         r, g, b = (np.clip(cols.pop(k), 0, 255).astype(np.uint32) for k in ("red", "green", "blue"))
         out["rgb"] = (r << 16) | (g << 8) | b
-    out.update({k: v.astype(np.uint8) if v.dtype == np.bool_ else v for k, v in cols.items()})
+    out.update(cols)
     return out
+
+
+def _field_name(name: str) -> str:
+    """A PCD field name: one word (the header is split on whitespace)."""
+    return "_".join(name.split()) or "_"
 
 
 def _pcd_type(values: np.ndarray) -> tuple[str, int, str]:

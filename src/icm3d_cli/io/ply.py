@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from icm3d_cli.errors import InputError
-from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns
+from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable
 from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
@@ -62,12 +62,14 @@ def organised_from_comments(comments: list[str], n: int) -> tuple[int, int] | No
     return None
 
 
-def _ply_dtype(values: np.ndarray) -> np.ndarray:
-    """Values in a type PLY can hold (int64 -> int32 when it fits, else float64; bool -> uint8)."""
+def _ply_dtype(values: np.ndarray, name: str = "") -> np.ndarray:
+    """Values in a type PLY can hold (int64 -> int32 when it fits, else float64; bool -> uint8;
+    half floats -> float32; text and other non-numbers an input error)."""
     if values.dtype in _PLY_SAFE:
         return values
-    if values.dtype == np.bool_:
-        return values.astype(np.uint8)
+    values = storable(values, name, "PLY")
+    if values.dtype in _PLY_SAFE:
+        return values
     if np.issubdtype(values.dtype, np.integer):
         info = np.iinfo(np.int32)
         if values.size == 0 or (values.min() >= info.min and values.max() <= info.max):
@@ -84,7 +86,7 @@ def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
     height go into a comment (``icm3d organised W H``), which PLY has no field for."""
     from plyfile import PlyData, PlyElement
 
-    converted = {name: _ply_dtype(np.asarray(v)) for name, v in scalar_columns(columns).items()}
+    converted = {name: _ply_dtype(np.asarray(v), name) for name, v in scalar_columns(columns).items()}
     n = len(next(iter(converted.values())))
     record = np.empty(n, dtype=[(name, v.dtype.newbyteorder("<")) for name, v in converted.items()])
     for name, values in converted.items():

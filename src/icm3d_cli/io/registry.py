@@ -113,6 +113,14 @@ def write_scan(
     fmt = writable_format(path, fmt)
     check_writable(path, overwrite)
     columns = output_columns(scan, segmentation)
+    try:
+        _write(path, fmt, scan, columns, overwrite, ascii)
+    except InputError as e:  # a field the format cannot store: name the file being written
+        raise e if e.path else InputError(f"cannot write it: {e}", path) from None
+    return path
+
+
+def _write(path: Path, fmt: str, scan: Scan, columns: dict, overwrite: bool, ascii: bool) -> None:
     with atomic_path(path, overwrite) as tmp:
         if fmt == "ply":
             from icm3d_cli.io.ply import write_ply
@@ -126,4 +134,3 @@ def write_scan(
             from icm3d_cli.io.pcd import write_pcd
 
             write_pcd(tmp, columns, ascii=ascii, organised=scan.organised)
-    return path

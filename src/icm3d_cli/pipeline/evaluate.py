@@ -20,13 +20,16 @@ from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
 COLOURED_MARKER = ".colored"  # export --to colored-ply writes X.colored.ply
 
 
-def scan_key(path: Path) -> str:
-    """``room.icm3d.ply`` -> ``room``; ``room.colored.ply`` (export's) -> ``room``; ``room.ply`` -> ``room``."""
+def scan_key(path: Path, prediction: bool = False) -> str:
+    """``room.icm3d.ply`` -> ``room``; ``room.ply`` -> ``room``; a prediction ``room.colored.ply``
+    (export's colored-ply) -> ``room`` (ground truth of that name keeps its whole stem)."""
     name = path.name
     if OUTPUT_MARKER in name:
         return name.split(OUTPUT_MARKER)[0]
     stem = path.stem
-    return stem[:-len(COLOURED_MARKER)] if stem.endswith(COLOURED_MARKER) and stem != COLOURED_MARKER else stem
+    if prediction and stem.endswith(COLOURED_MARKER) and stem != COLOURED_MARKER:
+        return stem[:-len(COLOURED_MARKER)]
+    return stem
 
 
 def _prediction_files(inputs: Sequence[Path]) -> list[Path]:
@@ -46,7 +49,7 @@ def _prediction_files(inputs: Sequence[Path]) -> list[Path]:
 def _by_key(kind: str, files: Sequence[Path]) -> dict[str, Path]:
     seen: dict[str, Path] = {}
     for f in files:
-        key = scan_key(f)
+        key = scan_key(f, prediction=kind == "prediction")
         if key in seen:
             raise InputError(f"two {kind} files for scan {key!r}: {seen[key]} and {f}")
         seen[key] = f
@@ -88,7 +91,7 @@ def read_class_list(path: Path) -> list[str]:
 
 
 def summary_path(prediction: Path) -> Path:
-    return prediction.with_name(scan_key(prediction) + OUTPUT_MARKER + "json")
+    return prediction.with_name(scan_key(prediction, prediction=True) + OUTPUT_MARKER + "json")
 
 
 def classes_from_summaries(predictions: Sequence[Path]) -> list[str] | None:
