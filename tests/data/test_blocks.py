@@ -318,3 +318,17 @@ def test_shading_scales_colours_by_a_smooth_positive_field_and_is_off_by_default
     assert AugmentConfig.from_dict(aug.to_dict()) == aug
     with pytest.raises(ValueError, match="shading"):
         AugmentConfig(shading=-0.1)
+
+
+def test_a_wide_tiling_holds_its_samples_rows_lazily():
+    """The samples' (S, N) point indices are drawn on demand, slice by slice, equal to the whole
+    array; the tiling itself holds a few arrays of one entry per (point, window) pair or sample,
+    not S x N (1.6 GB for a 120 m x 100 m tile)."""
+    scan = _room(20_000, size=(12.0, 10.0, 0.2), seed=4)
+    tiling = tile(scan, BlockConfig())  # 4096 rows a sample, a few hundred points a window
+    whole = tiling.indices
+    assert whole.shape == (len(tiling), 4096) and len(tiling) > 400
+    for start, stop, rows in ((0, 1, None), (5, 9, 100), (len(tiling) - 3, len(tiling), 4096)):
+        assert np.array_equal(tiling.rows(start, stop, rows), whole[start:stop, :rows])
+    held = sum(a.nbytes for a in (tiling.order, tiling.base, tiling.step, tiling.num_valid, tiling.window, tiling.centres))
+    assert held < whole.nbytes / 10

@@ -288,20 +288,41 @@ def _axis_windows(u: np.ndarray, ratio: float) -> tuple[int, list[tuple[np.ndarr
 class Tiling:
     """All inference samples of one scan (see the module docstring).
 
-    ``indices (S, N) int64``, ``num_valid (S,)``, ``window (S,)`` (samples of one window share an
-    id), ``centres (S, 3) float64`` (scan-local frame), ``uncovered`` (non-finite points).
+    ``num_valid (S,)``, ``window (S,)`` (samples of one window share an id), ``centres (S, 3)
+    float64`` (scan-local frame), ``uncovered`` (non-finite points). The samples' point indices
+    ``(S, N)`` are drawn on demand (:meth:`rows`; :attr:`indices` for all at once): row ``j`` of
+    sample ``s`` is ``order[base[s] + (j % num_valid[s]) * step[s]]``, ``order`` the points of
+    every window, window by window. Held whole, they took ``S x N x 8`` bytes: 1.6 GB for a
+    120 m x 100 m tile.
     """
 
     prep: PreparedScan
     config: BlockConfig
-    indices: np.ndarray
+    order: np.ndarray
+    base: np.ndarray
+    step: np.ndarray
     num_valid: np.ndarray
     window: np.ndarray
     centres: np.ndarray
     uncovered: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.indices)
+        return len(self.num_valid)
+
+    def rows(self, start: int, stop: int, rows: int | None = None) -> np.ndarray:
+        """``(stop - start, R) int64``: the point indices of samples ``start .. stop - 1``, their
+        first ``R = rows`` rows (all ``N`` by default); padding repeats a sample's points."""
+        r = self.config.num_points if rows is None else rows
+        valid = self.num_valid[start:stop, None]
+        cols = np.arange(r, dtype=self.base.dtype)[None, :] % valid.astype(self.base.dtype)
+        cols *= self.step[start:stop, None]
+        cols += self.base[start:stop, None]
+        return self.order[cols]
+
+    @property
+    def indices(self) -> np.ndarray:
+        """``(S, N) int64``: every sample's point indices (for small scans and tests)."""
+        return self.rows(0, len(self))
 
     def valid_mask(self) -> np.ndarray:
         """``(S, N)`` True on the rows that are not padding."""
@@ -310,7 +331,7 @@ class Tiling:
     def batch(self, start: int, stop: int, rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``xyz (B, R, 3)`` and ``features (B, R, C)`` float32 of samples ``start .. stop - 1``:
         their first ``R = rows`` rows (all ``N`` by default)."""
-        idx = self.indices[start:stop, :rows]
+        idx = self.rows(start, stop, rows)
         absolute = self.prep.xyz[idx].astype(np.float64)
         local = absolute - self.centres[start:stop, None, :]
         return local.astype(np.float32), block_features(self.prep, idx, local, absolute, self.config)
@@ -322,7 +343,7 @@ class Tiling:
 
     def block(self, i: int) -> Block:
         xyz, features = self.batch(i, i + 1)
-        idx = self.indices[i]
+        idx = self.rows(i, i + 1)[0]
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Block(idx, xyz[0], features[0], self.centres[i], int(self.num_valid[i]), pick(self.prep.semantic), pick(self.prep.instance))
 
@@ -334,8 +355,8 @@ def tile(scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), seed: i
     finite_idx = np.flatnonzero(prep.finite)
     xyz = prep.xyz[finite_idx].astype(np.float64)
     if len(finite_idx) == 0:
-        empty = np.zeros((0, n_pts), np.int64)
-        return Tiling(prep, config, empty, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.flatnonzero(~prep.finite))
+        none = np.zeros(0, np.int64)
+        return Tiling(prep, config, none, none, none, none, none, np.zeros((0, 3)), np.flatnonzero(~prep.finite))
     # a random order of the points makes every run of one window's pairs a random sample of it
     perm = np.random.default_rng(seed).permutation(len(finite_idx))
     finite_idx, xyz = finite_idx[perm], xyz[perm]
@@ -371,10 +392,7 @@ def tile(scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), seed: i
     chunk = (np.arange(len(sample_win)) - np.repeat(np.r_[0, np.cumsum(splits)[:-1]], splits)).astype(itype)
     c, k = counts[sample_win].astype(itype), splits[sample_win].astype(itype)
     num_valid = c // k + (chunk < c % k).astype(itype)
-    cols = np.arange(n_pts, dtype=itype)[None, :] % num_valid[:, None]
-    cols *= k[:, None]
-    cols += (starts[sample_win].astype(itype) + chunk)[:, None]
-    indices = finite_idx[point[cols]]
+    base = starts[sample_win].astype(itype) + chunk
 
     wx, wy = win_ids // ny, win_ids % ny
     centres = np.empty((len(starts), 3))
@@ -384,7 +402,8 @@ def tile(scan: Scan | PreparedScan, config: BlockConfig = BlockConfig(), seed: i
         centres[:, 2] = (zmin[win_ids] + zmax[win_ids]) / 2
     else:
         centres[:, 2] = 0.0
-    return Tiling(prep, config, indices, num_valid.astype(np.int64), win_ids[sample_win], centres[sample_win], np.flatnonzero(~prep.finite))
+    return Tiling(prep, config, finite_idx[point].astype(np.int64), base, k, num_valid.astype(np.int64),
+                  win_ids[sample_win], centres[sample_win], np.flatnonzero(~prep.finite))
 
 
 # --- training sampler ------------------------------------------------------------------------

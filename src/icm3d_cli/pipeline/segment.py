@@ -381,7 +381,7 @@ def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings
         if progress:
             progress(arrays.stop, total)
         for s, result in zip(range(arrays.start, arrays.stop), results):
-            prediction = BlockPrediction.from_instances(tiling.indices[s, :len(result.semantic)], result.instances,
+            prediction = BlockPrediction.from_instances(tiling.rows(s, s + 1, len(result.semantic))[0], result.instances,
                                                         result.semantic)
             timings["windows"] += time.perf_counter() - resumed
             yield prediction
