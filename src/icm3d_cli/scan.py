@@ -10,6 +10,8 @@ Layouts (N = number of points, always in the order of the source file):
 - ``instance``: ``(N,)`` int32, ``0`` = no instance, ``1..K``, or ``None``.
 - ``extra``: any other per-point fields, name -> ``(N,)`` or ``(N, k)`` array, carried through untouched.
 - ``field_sources``: for ``rgb``/``semantic``/``instance``, the name the source file used.
+- ``units``: ``(name, metres per unit)`` of the coordinates where the file declares them (a LAS
+  file's coordinate system: ``("metre", 1.0)``, ``("US survey foot", 0.3048006...)``), else ``None``.
 - ``organised``: ``(width, height)`` of an organised cloud (a depth camera's image: PCD's WIDTH x
   HEIGHT, an ``(H, W, k)`` array), its points row by row; ``None`` for an unorganised one.
 """
@@ -35,6 +37,7 @@ class Scan:
     # writer can give the fields back their original names.
     field_sources: dict[str, str] = field(default_factory=dict)
     organised: tuple[int, int] | None = None
+    units: tuple[str, float] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.xyz)

@@ -45,4 +45,35 @@ def read_las(path: Path, fields: FieldMap | None = None) -> Scan:
             continue
         values = np.asarray(las[name])
         columns[name] = values.astype(values.dtype.newbyteorder("="), copy=False)
-    return scan_from_columns(columns, path, fields)
+    scan = scan_from_columns(columns, path, fields)
+    scan.units = crs_units(las.header)
+    return scan
+
+
+# GeoTIFF's ProjLinearUnitsGeoKey (3076) codes (EPSG units)
+GEOTIFF_UNITS = {9001: ("metre", 1.0), 9002: ("foot", 0.3048), 9003: ("US survey foot", 1200 / 3937),
+                 9036: ("kilometre", 1000.0)}
+ANGULAR = ("degree", "grad", "radian", "arc")
+
+
+def crs_units(header) -> tuple[str, float] | None:
+    """``(name, metres per unit)`` of the horizontal coordinates as the file's coordinate system
+    declares them: the projected CRS's last linear UNIT in WKT, or GeoTIFF's linear units key;
+    None where it says nothing (or the coordinates are angles)."""
+    import re
+
+    for vlr in list(header.vlrs) + list(getattr(header, "evlrs", None) or []):
+        kind = type(vlr).__name__
+        if kind == "WktCoordinateSystemVlr":
+            text = str(getattr(vlr, "string", "")).split("VERT_CS")[0].split("VERTCRS")[0]
+            found = re.findall(r'(?:LENGTH)?UNIT\[\s*"([^"]+)"\s*,\s*([0-9.eE+-]+)', text)
+            linear = [(name, float(f)) for name, f in found if not any(a in name.lower() for a in ANGULAR)]
+            if found and not linear:
+                return None  # a geographic CRS: degrees
+            if linear:
+                return linear[-1]
+        if kind == "GeoKeyDirectoryVlr":
+            for key in getattr(vlr, "geo_keys", []):
+                if key.id == 3076 and key.tiff_tag_location == 0 and key.value_offset in GEOTIFF_UNITS:
+                    return GEOTIFF_UNITS[key.value_offset]
+    return None

@@ -41,6 +41,8 @@ UNIT_EXTENT = 200.0  # a scan wider than this many metres is probably in mm or c
 # and no higher than LOW_SCAN (a room's walls stand higher), or a smaller-block model on a scan
 # wider than LARGE_SCAN
 ROOM_BLOCK, SMALL_SCAN, LOW_SCAN, LARGE_SCAN = 1.0, 3.0, 1.5, 8.0
+OUTDOOR_SCAN = 60.0  # metres across: wider than the halls the indoor models could be used in
+INDOOR_MODELS = (DEFAULT_MODEL, "indoor-synthetic-v1", "scannet-dev")  # the shipped room models
 
 
 _INTEGER_OPTIONS = ("min_points", "scan_min_points", "batch_size", "seed")
@@ -262,9 +264,19 @@ def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
     return (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
 
 
-def unit_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
-    """A warning when the extent of finite ``xyz`` times ``scale`` (--scale; metres expected)
-    suggests millimetres or centimetres, else None."""
+def unit_warning(xyz: np.ndarray, scale: float = 1.0, units: tuple[str, float] | None = None) -> str | None:
+    """A warning when the file declares coordinates in another unit than metres (``units``, from a
+    LAS file's coordinate system) and ``--scale`` does not turn them into metres, or, when it
+    declares none, when the extent of finite ``xyz`` times ``scale`` suggests millimetres or
+    centimetres; else None."""
+    if units is not None:
+        name, metres = units
+        if abs(metres * scale - 1.0) <= 1e-6 or abs(metres - 1.0) <= 1e-9:
+            return None  # metres, as declared or as --scale makes them
+        if scale == 1.0:
+            return (f"its coordinate system declares {name} ({metres:.10g} m): pass --scale {metres:.10g} "
+                    "(outputs keep the input's coordinates)")
+        return None
     extent = finite_extent(xyz, scale)
     if extent is None:
         return None
@@ -298,6 +310,10 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
     if block_size < ROOM_BLOCK and widest > LARGE_SCAN and model_name != room_model:
         return (f"the scan spans {size} and {model_name} cuts {blocks}, made for small scenes: "
                 f"for rooms try -m {room_model}")
+    if widest > OUTDOOR_SCAN and model_name in INDOOR_MODELS:
+        return (f"the scan spans {size}: {model_name} was trained on indoor rooms only, and on outdoor or aerial "
+                "scenes (ground, buildings, trees) its instances and classes mean nothing; train a model on "
+                "labelled scans of your own kind (docs/custom-data.md)")
     return None
 
 
@@ -323,11 +339,12 @@ def coarse_float_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
 
 
 def scan_warnings(xyz: np.ndarray, model: Model, options: SegmentOptions,
-                  organised: tuple[int, int] | None = None) -> list[str]:
-    """What segment warns of before it runs on ``xyz``: units that do not look like metres, a
-    model made for another scale of scene, coordinates stored too coarsely, and an organised
-    cloud (a depth camera's image, ``organised``) taken as z-up."""
-    found = [unit_warning(xyz, options.scale) or scale_hint(xyz, options.block_config(model).block_size,
+                  organised: tuple[int, int] | None = None, units: tuple[str, float] | None = None) -> list[str]:
+    """What segment warns of before it runs on ``xyz``: units that do not look like metres (or
+    that the file declares, ``units``), a model made for another scale or kind of scene,
+    coordinates stored too coarsely, and an organised cloud (a depth camera's image,
+    ``organised``) taken as z-up."""
+    found = [unit_warning(xyz, options.scale, units) or scale_hint(xyz, options.block_config(model).block_size,
                                                              options.voxel(model), model.name, options.scale,
                                                              up=options.up),
              coarse_float_warning(xyz, options.scale), camera_frame_hint(organised, options.up)]
@@ -344,10 +361,14 @@ def camera_frame_hint(organised: tuple[int, int] | None, up: str) -> str | None:
             "level camera, or --up X,Y,Z (the up direction in the camera's coordinates, from its pose) for a tilted one")
 
 
-def check_area(xyz: np.ndarray, blocks: BlockConfig) -> None:
-    """Refuse a scan whose tiling would need more than MAX_WINDOWS windows (units mistake)."""
+def check_area(xyz: np.ndarray, blocks: BlockConfig, metres: bool = False) -> None:
+    """Refuse a scan whose tiling would need more than MAX_WINDOWS windows: a units mistake, or
+    (``metres``: the file declares them, and --scale agrees) a site too large for one run."""
     extent = xyz.max(axis=0).astype(np.float64) - xyz.min(axis=0)
     windows = (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
+    if windows > MAX_WINDOWS and metres:
+        raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, more than one run tiles in "
+                         f"{blocks.block_size} m blocks: split it into tiles of a few hundred metres")
     if windows > MAX_WINDOWS:
         raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
                          f"{blocks.block_size} m blocks; check its units (millimetres: --scale 0.001, or scale=0.001 in the API)")
@@ -416,7 +437,8 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     if options.up != "z":
         local = upright(local, options.up)
         local -= local.min(axis=0)
-    check_area(local, options.block_config(model))
+    metres = scan.units is not None and abs(scan.units[1] * options.scale - 1.0) <= 1e-6
+    check_area(local, options.block_config(model), metres)
     keep, owner = voxel_thin(local, options.voxel(model))
     sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])
     timings["thin"] = time.perf_counter() - t0

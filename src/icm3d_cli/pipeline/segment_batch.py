@@ -271,7 +271,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     try:
         scan = read_scan(job.input, fields=batch.fields)
         result.points = scan.num_points
-        for message in scan_warnings(scan.xyz, model, options, scan.organised):
+        for message in scan_warnings(scan.xyz, model, options, scan.organised, scan.units):
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress, workers)
         result.instances = len(segmentation.instances)

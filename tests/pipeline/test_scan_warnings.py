@@ -1,0 +1,71 @@
+"""What segment says before it runs: units a LAS file declares, outdoor scans for the indoor
+models, sites too large for one run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icm3d_cli.data.blocks import BlockConfig
+from icm3d_cli.errors import InputError
+from icm3d_cli.pipeline.segment import check_area, scale_hint, unit_warning
+
+UTM_METRES = ('PROJCS["WGS 84 / UTM zone 32N",GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257]],'
+              'UNIT["degree",0.0174532925199433]],PROJECTION["Transverse_Mercator"],UNIT["metre",1],'
+              'AUTHORITY["EPSG","32632"]]')
+US_FEET = UTM_METRES.replace('UNIT["metre",1]', 'UNIT["US survey foot",0.304800609601219]')
+GEOGRAPHIC = 'GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257]],UNIT["degree",0.0174532925199433]]'
+
+
+def _las(tmp_path, name, wkt=None, geokey_units=None):
+    laspy = pytest.importorskip("laspy")
+    from laspy.vlrs import known
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.offsets, header.scales = [512000.0, 5400000.0, 0.0], [0.01] * 3
+    if wkt:
+        header.vlrs.append(known.WktCoordinateSystemVlr(wkt))
+        header.global_encoding.wkt = True
+    if geokey_units:
+        keys = known.GeoKeyDirectoryVlr()
+        keys.geo_keys_header = known.GeoKeysHeaderStructs()
+        keys.geo_keys_header.key_directory_version, keys.geo_keys_header.number_of_keys = 1, 1
+        entry = known.GeoKeyEntryStruct()
+        entry.id, entry.count, entry.value_offset = 3076, 1, geokey_units
+        keys.geo_keys = [entry]
+        header.vlrs.append(keys)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = np.array([512001.0, 512301.0]), np.array([5400001.0, 5400002.0]), np.array([1.0, 2.0])
+    las.write(str(tmp_path / name))
+    return tmp_path / name
+
+
+def test_the_units_a_las_file_declares_are_read_and_named(tmp_path):
+    from icm3d_cli.io import read_scan
+
+    assert read_scan(_las(tmp_path, "m.las", UTM_METRES)).units == ("metre", 1.0)
+    name, metres = read_scan(_las(tmp_path, "ft.las", US_FEET)).units
+    assert name == "US survey foot" and metres == pytest.approx(1200 / 3937)
+    assert read_scan(_las(tmp_path, "geo.las", GEOGRAPHIC)).units is None  # degrees: no length unit
+    assert read_scan(_las(tmp_path, "keys.las", geokey_units=9003)).units[0] == "US survey foot"
+    assert read_scan(_las(tmp_path, "none.las")).units is None
+
+    xyz = np.array([[0.0, 0, 0], [300.0, 1, 1]])  # 300 units across
+    assert unit_warning(xyz, 1.0, ("metre", 1.0)) is None  # declared metres: no millimetre guess
+    assert "millimetres" in unit_warning(xyz, 1.0, None) or "centimetres" in unit_warning(xyz, 1.0, None)
+    feet = unit_warning(xyz, 1.0, ("US survey foot", 1200 / 3937))
+    assert "declares US survey foot" in feet and "--scale 0.3048006096" in feet
+    assert unit_warning(xyz, 1200 / 3937, ("US survey foot", 1200 / 3937)) is None
+
+
+def test_an_outdoor_sized_scan_is_named_for_the_indoor_models_and_a_large_metre_site_is_not_a_units_mistake():
+    xyz = np.array([[0.0, 0, 0], [120.0, 100, 15]])
+    hint = scale_hint(xyz, 1.0, 0.04, "indoor-synthetic")
+    assert "trained on indoor rooms only" in hint and "docs/custom-data.md" in hint
+    assert scale_hint(xyz, 1.0, 0.04, "my-forest-model") is None  # a model of one's own: no hint
+    assert scale_hint(np.array([[0.0, 0, 0], [40.0, 20, 6]]), 1.0, 0.04, "indoor-synthetic") is None  # a hall
+    site = np.array([[0.0, 0, 0], [1200.0, 1200, 30]])
+    with pytest.raises(InputError, match="split it into tiles"):
+        check_area(site, BlockConfig(), metres=True)
+    with pytest.raises(InputError, match="check its units"):
+        check_area(site, BlockConfig())
