@@ -428,3 +428,41 @@ def test_las_export_of_a_geotiff_keyed_las_keeps_the_keys_and_warns(tmp_path):
     las = laspy.read(str(tmp_path / "out" / "old.las"))
     found = [v for v in las.header.vlrs if isinstance(v, known.GeoKeyDirectoryVlr)]
     assert len(found) == 1 and found[0].geo_keys[0].value_offset == 32633
+
+
+def test_las_export_keeps_the_source_identity_takes_a_format_without_black_colours_and_warns(tmp_path):
+    """From a colourless LAS (point format 6): format 6 again (7 would paint every point black),
+    the file source id, GUID, system identifier and GPS time type kept; a summary whose LAS source
+    is gone, and a --label-map key that names no class, are warned of."""
+    laspy = pytest.importorskip("laspy")
+    import uuid
+
+    from icm3d_cli.io import read_scan
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.offsets, header.scales = [512000.0, 5400000.0, 0.0], [0.001] * 3
+    header.file_source_id, header.uuid, header.system_identifier = 4711, uuid.UUID(int=12345), "RIEGL VZ-400"
+    header.global_encoding.gps_time_type = laspy.header.GpsTimeType.STANDARD
+    src = laspy.LasData(header)
+    n = 120
+    src.x, src.y, src.z = (np.random.default_rng(6).random((n, 3)) * 5 + [512010.0, 5400020.0, 1.0]).T
+    src.gps_time = 1.3e9 + np.arange(n, dtype=np.float64)
+    src.write(str(tmp_path / "tile.las"))
+    instance = (np.arange(n) // 40).astype(np.int32)
+    write_scan(tmp_path / "tile.icm3d.ply", read_scan(tmp_path / "tile.las"),
+               Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(n, 0.5, np.float32)))
+    summary = {"input": str(tmp_path / "tile.las"), "classes": list(INDOOR_CLASSES)}
+    (tmp_path / "tile.icm3d.json").write_text(json.dumps(summary))
+    label_map = tmp_path / "codes.txt"
+    label_map.write_text("chair 20\nunclassified 1\n")
+    result = run("export", tmp_path / "tile.icm3d.ply", "--to", "las", "-o", tmp_path / "out", "--label-map", label_map)
+    assert result.exit_code == 0 and "'unclassified', which is none of the classes" in result.stderr
+    las = laspy.read(str(tmp_path / "out" / "tile.las"))
+    assert las.header.point_format.id == 6 and las.header.file_source_id == 4711
+    assert las.header.uuid == uuid.UUID(int=12345) and las.header.system_identifier.rstrip("\0") == "RIEGL VZ-400"
+    assert las.header.global_encoding.gps_time_type == laspy.header.GpsTimeType.STANDARD
+    assert np.array_equal(np.asarray(las.gps_time), np.asarray(src.gps_time))
+    assert set(np.unique(np.asarray(las.classification)[instance > 0])) == {20}
+    (tmp_path / "tile.las").rename(tmp_path / "moved.las")
+    moved = run("export", tmp_path / "tile.icm3d.ply", "--to", "las", "-o", tmp_path / "out2")
+    assert moved.exit_code == 0 and "not where its summary says" in moved.stderr

@@ -207,3 +207,19 @@ def test_colours_that_are_no_colours_are_read_as_black_with_a_warning(caplog):
     with caplog.at_level("WARNING", logger="icm3d"):
         to_uint8_colours(np.array([[0.2, 0.5, 1.0]]))
     assert caplog.text == ""
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_a_truncated_las_says_so(tmp_path, suffix):
+    laspy = pytest.importorskip("laspy")
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales = [0.001] * 3
+    las = laspy.LasData(header)
+    n = 20_000
+    las.x, las.y, las.z = np.random.default_rng(0).random((3, n)) * 10
+    las.write(str(tmp_path / f"full{suffix}"))
+    data = (tmp_path / f"full{suffix}").read_bytes()
+    (tmp_path / f"cut{suffix}").write_bytes(data[: len(data) // 2])
+    message = read_error(tmp_path / f"cut{suffix}")
+    assert ("truncated: its header declares 20,000 points but the file holds" in message if suffix == ".las"
+            else "truncated or damaged LAZ: its header declares 20,000 points" in message)

@@ -22,7 +22,8 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   lies in one: the points of no instance in one file per predicted class after the instances
   (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``;
   no file holds a single point (:func:`without_single_points`).
-- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb); ``laz``: the same as ``X.laz``, compressed. A scan segmented from a LAS/LAZ file that is
+- ``las``: ``X.las``, LAS 1.4 point format 7 (rgb; 6 for a cloud without colours, 8 with
+  ``nir``); ``laz``: the same as ``X.laz``, compressed. A scan segmented from a LAS/LAZ file that is
   still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
   keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
   the cloud's extent. Classification from
@@ -235,6 +236,22 @@ def parse_label_map(path: Path) -> dict[str, str]:
             raise InputError(f"label map line {number}: expected 'NAME ID' or 'NAME=ID', got {line!r}", path)
         out[key.strip()] = value.strip()
     return out
+
+
+_WARNED_KEYS: set[tuple[str, ...]] = set()
+
+
+def warn_unknown_label_map_keys(label_map: Mapping[str, str] | None, class_names: Sequence[str]) -> None:
+    """Name (once per run) the --label-map entries that match no class name or index: a typo
+    would otherwise leave that class at its default code silently."""
+    if not label_map:
+        return
+    known = {n for n in class_names} | {n.lower() for n in class_names} | {str(k) for k in range(len(class_names))}
+    unknown = tuple(sorted(k for k in label_map if k not in known))
+    if unknown and unknown not in _WARNED_KEYS:
+        _WARNED_KEYS.add(unknown)
+        log.warning("--label-map names %s, which %s none of the classes (%s)", ", ".join(map(repr, unknown)),
+                    "is" if len(unknown) == 1 else "are", ", ".join(class_names))
 
 
 def _lookup(label_map: Mapping[str, str], k: int, name: str) -> str | None:
@@ -460,18 +477,22 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     if not finite.all():
         raise InputError(f"{int((~finite).sum())} points have non-finite coordinates, which LAS cannot store", scan.source)
     codes = las_codes(cloud.class_names, label_map)
-    header = laspy.LasHeader(point_format=7, version="1.4")
+    header = laspy.LasHeader(point_format=las_point_format(scan), version="1.4")
     xyz = scan.xyz.astype(np.float64)
     source_path, source = source_las_header(cloud) or (None, None)
-    if source is not None:  # the scan came from this LAS file: its grid and coordinate system
+    if source is None and any(p.suffix.lower() in (".las", ".laz") for p in cloud.protected[1:]):
+        log.warning("%s: the LAS/LAZ scan it was segmented from is not where its summary says (or holds other "
+                    "points), so the export takes a grid of its own and carries no coordinate system", cloud.scan.source)
+    if source is not None:  # the scan came from this LAS file: its grid, coordinate system, identity
         header.offsets, header.scales = np.asarray(source.offsets), np.asarray(source.scales)
+        copy_las_identity(source, header)
         crs = [v for v in list(source.vlrs) + list(getattr(source, "evlrs", None) or []) if type(v).__name__ in LAS_CRS_RECORDS]
         header.vlrs.extend(crs)
         header.global_encoding.wkt = any(type(v).__name__ == "WktCoordinateSystemVlr" for v in crs)
         if crs and not header.global_encoding.wkt:
-            log.warning("%s: its coordinate system is carried as the GeoTIFF keys of %s, but LAS 1.4 point format 7 "
+            log.warning("%s: its coordinate system is carried as the GeoTIFF keys of %s, but LAS 1.4 point format %d "
                         "(what the export writes) expects WKT: strict LAS 1.4 readers may ignore it", path.name,
-                        source_path.name)
+                        source_path.name, header.point_format.id)
     else:
         header.offsets, header.scales = np.floor(xyz.min(axis=0)), las_scales(xyz)
     standard, extra = las_fields(cloud, header.point_format)
@@ -500,6 +521,25 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
     with atomic_path(path, overwrite) as tmp:
         las.write(str(tmp))
     return path
+
+
+def las_point_format(scan: Scan) -> int:
+    """The LAS 1.4 point format of the export: 7 with colours (8 when the scan also has ``nir``),
+    6 without (format 7 would give every point a black colour)."""
+    if scan.rgb is None:
+        return 6
+    return 8 if "nir" in scan.extra else 7
+
+
+def copy_las_identity(source, header) -> None:
+    """The source LAS header's identity on the export's: file source id, project GUID, system
+    identifier and the GPS time type (standard GPS time, not week seconds); the export names
+    icm3d as the generating software."""
+    header.file_source_id = source.file_source_id
+    header.uuid = source.uuid
+    header.system_identifier = source.system_identifier
+    header.global_encoding.gps_time_type = source.global_encoding.gps_time_type
+    header.generating_software = "icm3d"
 
 
 LAS_CRS_RECORDS = ("WktCoordinateSystemVlr", "GeoKeyDirectoryVlr", "GeoDoubleParamsVlr", "GeoAsciiParamsVlr")
@@ -683,6 +723,7 @@ def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
                  label_map: Mapping[str, str] | None = None, color_by: str = "instance") -> Exported:
     """Write one labelled cloud as ``to``: the main output file and the instances it holds (every
     instance, except for ``scannet``, which leaves out classes without a ScanNet id)."""
+    warn_unknown_label_map_keys(label_map, cloud.class_names)
     if to == "scannet":
         return write_scannet(cloud, out, overwrite, label_map)
     every = len(cloud.instance_ids())

@@ -34,7 +34,7 @@ def read_las(path: Path, fields: FieldMap | None = None) -> Scan:
     try:
         las = laspy.read(str(path))
     except Exception as e:  # laspy raises many types for bad files
-        raise InputError(f"unreadable LAS/LAZ ({e})", path) from e
+        raise InputError(_why_unreadable(laspy, path, e), path) from e
     columns: dict[str, np.ndarray] = {
         "x": np.asarray(las.x, dtype=np.float64),
         "y": np.asarray(las.y, dtype=np.float64),
@@ -48,6 +48,24 @@ def read_las(path: Path, fields: FieldMap | None = None) -> Scan:
     scan = scan_from_columns(columns, path, fields)
     scan.units = crs_units(las.header)
     return scan
+
+
+def _why_unreadable(laspy, path: Path, error: Exception) -> str:
+    """A truncated file said as such (its header declares more points than it holds), else
+    laspy's own words."""
+    try:
+        with laspy.open(str(path)) as reader:
+            header = reader.header
+    except Exception:  # noqa: BLE001 (no readable header either)
+        return f"unreadable LAS/LAZ ({error})"
+    size = path.stat().st_size
+    if header.are_points_compressed:
+        return f"truncated or damaged LAZ: its header declares {header.point_count:,} points ({error})"
+    need = header.offset_to_point_data + header.point_count * header.point_format.size
+    if size < need:
+        held = max(size - header.offset_to_point_data, 0) // header.point_format.size
+        return f"truncated: its header declares {header.point_count:,} points but the file holds {held:,}"
+    return f"unreadable LAS/LAZ ({error})"
 
 
 # GeoTIFF's ProjLinearUnitsGeoKey (3076) codes (EPSG units)
