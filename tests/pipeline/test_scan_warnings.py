@@ -49,6 +49,12 @@ def test_the_units_a_las_file_declares_are_read_and_named(tmp_path):
     assert read_scan(_las(tmp_path, "geo.las", GEOGRAPHIC)).units is None  # degrees: no length unit
     assert read_scan(_las(tmp_path, "keys.las", geokey_units=9003)).units[0] == "US survey foot"
     assert read_scan(_las(tmp_path, "none.las")).units is None
+    from typer.testing import CliRunner
+
+    from icm3d_cli.cli.app import app
+
+    info = CliRunner().invoke(app, ["info", "--json", str(tmp_path / "ft.las")])
+    assert info.exit_code == 0 and '"units": {"name": "US survey foot", "metres": 0.30480060960' in info.stdout
 
     xyz = np.array([[0.0, 0, 0], [300.0, 1, 1]])  # 300 units across
     assert unit_warning(xyz, 1.0, ("metre", 1.0)) is None  # declared metres: no millimetre guess

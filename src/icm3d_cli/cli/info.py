@@ -24,6 +24,7 @@ def describe(path: Path, fmt: str | None, fields: str | None) -> dict[str, Any]:
         "points": scan.num_points,
         "non_finite": int((~finite).sum()),
         "organised": list(scan.organised) if scan.organised else None,  # [width, height] of a depth image
+        "units": {"name": scan.units[0], "metres": scan.units[1]} if scan.units else None,  # as the file declares
         "precision": str(scan.xyz.dtype),
         "bbox_min": pts.min(axis=0).tolist() if len(pts) else None,
         "bbox_max": pts.max(axis=0).tolist() if len(pts) else None,
