@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
+from icm3d_cli.errors import InputError
 from icm3d_cli.io import read_scan, write_scan
 from icm3d_cli.scan import Scan, Segmentation
 from tests.conftest import make_scan
@@ -400,3 +401,46 @@ def test_big_endian_double_coordinates_stay_double(tmp_path):
     for name in ("be.npy", "be.npz"):
         scan = read_scan(tmp_path / name)
         assert scan.xyz.dtype == np.float64 and np.array_equal(scan.xyz, xyz.astype(np.float64)), name
+
+
+def test_ascii_ply_read_here_matches_plyfile_and_its_writer_reads_back_exactly(tmp_path):
+    """The text path (vertices first, scalar properties) gives what plyfile gives: every type,
+    value and name; a mesh's faces are named as not read; a file it does not take (vertices not
+    first) still reads through plyfile; a short or junk row is an input error."""
+    from plyfile import PlyData, PlyElement
+
+    import icm3d_cli.io.ply as ply
+
+    rng = np.random.default_rng(7)
+    n = 300
+    types = {"x": "f4", "y": "f4", "z": "f8", "red": "u1", "green": "u1", "blue": "u1", "c": "i1", "s": "i2",
+             "us": "u2", "i": "i4", "ui": "u4"}
+    rec = np.empty(n, dtype=[(k, v) for k, v in types.items()])
+    for k, v in types.items():
+        info = np.iinfo(v) if v[0] in "iu" else None
+        rec[k] = rng.integers(info.min, info.max, n, endpoint=True) if info else rng.normal(0, 1e3, n)
+    faces = np.array([([0, 1, 2],)], dtype=[("vertex_indices", "O")])
+    PlyData([PlyElement.describe(rec, "vertex"), PlyElement.describe(faces, "face")], text=True,
+            comments=["icm3d organised 20 15"]).write(str(tmp_path / "mesh.ply"))
+    fast = ply._read_ascii_vertices(tmp_path / "mesh.ply")
+    assert fast is not None and fast[2] == ["face"]
+    columns = fast[0]
+    for k, v in types.items():
+        assert columns[k].dtype == np.dtype(v) and np.array_equal(columns[k], rec[k]), k
+    scan = read_scan(tmp_path / "mesh.ply")
+    assert scan.organised == (20, 15) and np.array_equal(scan.extra["ui"], rec["ui"])
+    back = read_scan(write_scan(tmp_path / "again.ply", scan, ascii=True))
+    assert np.array_equal(back.xyz, scan.xyz) and np.array_equal(back.extra["s"], rec["s"]) and back.organised == (20, 15)
+    assert b"format ascii" in (tmp_path / "again.ply").read_bytes()[:40]
+
+    PlyData([PlyElement.describe(np.zeros(1, dtype=[("w", "f4")]), "camera"), PlyElement.describe(rec, "vertex")],
+            text=True).write(str(tmp_path / "camera_first.ply"))
+    assert ply._read_ascii_vertices(tmp_path / "camera_first.ply") is None
+    assert read_scan(tmp_path / "camera_first.ply").num_points == n
+    text = (tmp_path / "again.ply").read_text().splitlines()
+    body = text.index("end_header") + 1
+    for name, row in (("short", " ".join(text[body + 3].split()[:-1])), ("junk", "abc " * len(text[body + 3].split()))):
+        bad = text[: body + 3] + [row] + text[body + 4:]
+        (tmp_path / f"{name}.ply").write_text("\n".join(bad) + "\n")
+        with pytest.raises(InputError):
+            read_scan(tmp_path / f"{name}.ply")

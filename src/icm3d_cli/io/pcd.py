@@ -17,6 +17,7 @@ import numpy as np
 
 from icm3d_cli.errors import InputError
 from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable
+from icm3d_cli.io.numbers import bad_row_message, parse_numbers, values_per_line, write_rows
 from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
@@ -142,15 +143,15 @@ def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> tuple[n
         f.seek(header.offset)
         while raw := list(itertools.islice(f, chunk)):
             text = b"".join(raw)
-            counts = _values_per_line(text)
+            counts = values_per_line(text)
             counts = counts[counts > 0]  # blank lines are no rows
             wrong = np.flatnonzero(counts != width)
             if len(wrong):
                 raise InputError(f"data row {rows + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, the "
                                  f"header's fields {width} (truncated or malformed)", path)
-            values = _parse_numbers(text)
+            values = parse_numbers(text)
             if values is None or values.size != len(counts) * width:
-                raise InputError(_bad_row_message(raw, rows), path)
+                raise InputError(bad_row_message(raw, rows), path)
             parts.append(values.reshape(-1, width))
             if wide:
                 tokens = np.array(text.split()).reshape(-1, width)
@@ -166,39 +167,6 @@ def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> tuple[n
                          "(truncated or malformed)", path)
     table = np.concatenate(parts) if parts else np.zeros((0, width))
     return table, {j: np.concatenate(v) if v else np.zeros((0, header.counts[j]), header.types[j]) for j, v in exact.items()}
-
-
-def _parse_numbers(text: bytes) -> np.ndarray | None:
-    """Every whitespace-separated number of ``text`` (float64), or None if one is not a number
-    (older NumPy warns and stops where newer raises: both are None here)."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)
-        try:
-            return np.fromstring(text.decode("ascii", errors="replace"), dtype=np.float64, sep=" ")
-        except (ValueError, DeprecationWarning):
-            return None
-
-
-def _bad_row_message(raw: list[bytes], before: int) -> str:
-    block = [line for line in raw if line.strip()]
-    for i, line in enumerate(block):
-        values = _parse_numbers(line)
-        if values is None or values.size != len(line.split()):
-            shown = line.decode("ascii", errors="replace").strip()[:60]
-            return f"data row {before + i + 1} holds a value that is not a number: {shown!r}"
-    return f"data rows {before + 1}-{before + len(block)} hold a value that is not a number"
-
-
-def _values_per_line(text: bytes) -> np.ndarray:
-    """Whitespace-separated values on each line of ``text`` (``\\n`` ends a line), counted at once."""
-    data = np.frombuffer(text, np.uint8)
-    newline = data == ord("\n")
-    blank = newline | np.isin(data, np.frombuffer(b" \t\r\v\f", np.uint8))
-    starts = ~blank & np.concatenate(([True], blank[:-1]))  # the first byte of each value
-    line = np.cumsum(newline) - newline  # each byte's line (a newline ends its own)
-    return np.bincount(line[starts], minlength=int(newline.sum()) + 1)
 
 
 def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> list[np.ndarray]:
@@ -341,13 +309,7 @@ def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
                 rows[f"f{j}"] = v
             f.write(rows.tobytes())
             return
-        line = " ".join(t[2] for t in types) + "\n"
-        for start in range(0, n, ASCII_CHUNK):
-            chunk = zip(*(v[start:start + ASCII_CHUNK].tolist() for v in values))
-            f.write("".join(line % row for row in chunk).encode("ascii"))
-
-
-ASCII_CHUNK = 200_000
+        write_rows(f, values)
 
 
 def pcd_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -369,10 +331,7 @@ def _field_name(name: str) -> str:
     return "_".join(name.split()) or "_"
 
 
-def _pcd_type(values: np.ndarray) -> tuple[str, int, str]:
-    """PCD ``(TYPE, SIZE, printf format)`` of a column: floats with the digits that give them back
-    exactly (9 for float32, 17 for float64), integers as integers."""
+def _pcd_type(values: np.ndarray) -> tuple[str, int]:
+    """PCD ``(TYPE, SIZE)`` of a column."""
     kind, size = values.dtype.kind, values.dtype.itemsize
-    if kind == "f":
-        return "F", size, "%.17g" if size > 4 else "%.9g"
-    return ("U" if kind in "ub" else "I"), size, "%d"
+    return ("F" if kind == "f" else "U" if kind in "ub" else "I"), size

@@ -1,4 +1,10 @@
-"""PLY (ascii, binary little/big endian) through plyfile. Meshes: the vertices are the points."""
+"""PLY (ascii, binary little/big endian). Meshes: the vertices are the points.
+
+Binary files go through plyfile. ASCII files whose first element is the vertices, with scalar
+properties only (what point-cloud tools write), are read and written here a chunk of lines at a
+time (plyfile's text path took 14 s to read and 47 s to write a million points); others through
+plyfile.
+"""
 
 from __future__ import annotations
 
@@ -20,11 +26,20 @@ _PLY_SAFE = {np.dtype(t) for t in ("i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8
 def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
     from plyfile import PlyData, PlyParseError
 
+    with open(path, "rb") as f:
+        if f.read(4).rstrip(b"\r\n") != b"ply":
+            raise InputError("not a PLY file (it does not start with 'ply')", path)
+    fast = _read_ascii_vertices(path)
+    if fast is not None:
+        columns, comments, others = fast
+        if others:
+            log.warning("%s: %s not read (only the vertices' scalar properties are)", path,
+                        ", ".join(f"element {e!r}" for e in others))
+        scan = scan_from_columns(columns, path, fields)
+        scan.organised = organised_from_comments(comments, scan.num_points)
+        return scan
     try:
         with open(path, "rb") as f:
-            if f.read(4).rstrip(b"\r\n") != b"ply":
-                raise InputError("not a PLY file (it does not start with 'ply')", path)
-            f.seek(0)
             ply = PlyData.read(f)
     except PlyParseError as e:
         raise InputError(f"malformed PLY ({e})", path) from e
@@ -47,6 +62,87 @@ def read_ply(path: Path, fields: FieldMap | None = None) -> Scan:
     scan = scan_from_columns(columns, path, fields)
     scan.organised = organised_from_comments(ply.comments, scan.num_points)
     return scan
+
+
+PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
+             "ushort": "<u2", "uint16": "<u2", "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
+             "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
+PLY_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
+             "f4": "float", "f8": "double"}
+
+
+def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np.ndarray], list[str], list[str]] | None:
+    """``(columns, comments, other elements)`` of an ASCII PLY whose first element is ``vertex``
+    with scalar properties only, parsed here; None for any other PLY (plyfile reads it)."""
+    import itertools
+
+    from icm3d_cli.io.numbers import bad_row_message, parse_numbers, values_per_line
+
+    with open(path, "rb") as f:
+        lines = []
+        for raw in itertools.islice(f, 10_000):
+            lines.append(raw.decode("ascii", errors="replace").strip())
+            if lines[-1] == "end_header":
+                break
+        else:
+            return None
+        words = [line.split() for line in lines]
+        if len(words) < 2 or words[1][:2] != ["format", "ascii"]:
+            return None
+        comments = [line[len("comment "):] for line in lines if line.startswith("comment ")]
+        elements: list[tuple[str, int, list[tuple[str, str]]]] = []
+        for w in words:
+            if w[:1] == ["element"] and len(w) == 3 and w[2].isdigit():
+                elements.append((w[1], int(w[2]), []))
+            elif w[:1] == ["property"] and len(elements) == 1:  # the later elements' are not read
+                if len(w) != 3 or w[1] not in PLY_TYPES:
+                    return None  # a list property of the vertices (or an unknown type): plyfile's work
+                elements[-1][2].append((w[2], PLY_TYPES[w[1]]))
+        if not elements or elements[0][0] != "vertex" or not elements[0][2]:
+            return None
+        _, count, props = elements[0]
+        width = len(props)
+        parts, rows = [], 0
+        while rows < count and (raw := list(itertools.islice(f, min(chunk, count - rows)))):
+            text = b"".join(raw)
+            per_line = values_per_line(text)[: len(raw)]
+            if (per_line == 0).any():
+                return None  # blank lines inside the vertices: plyfile decides
+            wrong = np.flatnonzero(per_line != width)
+            if len(wrong):
+                raise InputError(f"vertex {rows + int(wrong[0]) + 1} holds {int(per_line[wrong[0]])} values, its "
+                                 f"properties {width} (truncated or malformed PLY)", path)
+            values = parse_numbers(text)
+            if values is None or values.size != len(raw) * width:
+                raise InputError(bad_row_message(raw, rows), path)
+            parts.append(values.reshape(-1, width))
+            rows += len(raw)
+    if rows != count:
+        raise InputError(f"the header declares {count:,} vertices but the file holds {rows:,} (truncated)", path)
+    table = np.concatenate(parts) if parts else np.zeros((0, width))
+    columns: dict[str, np.ndarray] = {}
+    for j, (name, dtype) in enumerate(props):
+        values = table[:, j]
+        kind = np.dtype(dtype)
+        if kind.kind in "iu":
+            info = np.iinfo(kind)
+            whole = np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max)
+            if not whole.all():
+                raise InputError(f"property {name} ({kind}) holds {float(values[~whole][0]):g}, not a whole "
+                                 "number of its type", path)
+        columns[name] = values.astype(np.dtype(dtype).newbyteorder("="))
+    return columns, comments, [e[0] for e in elements[1:] if e[1] > 0]
+
+
+def _write_ascii_ply(path: Path, columns: dict[str, np.ndarray], comments: list[str]) -> None:
+    from icm3d_cli.io.numbers import write_rows
+
+    n = len(next(iter(columns.values())))
+    header = ["ply", "format ascii 1.0", *(f"comment {c}" for c in comments), f"element vertex {n}",
+              *(f"property {PLY_NAMES[v.dtype.str.lstrip('<>|=')]} {name}" for name, v in columns.items()), "end_header"]
+    with open(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        write_rows(f, list(columns.values()))
 
 
 ORGANISED_COMMENT = "icm3d organised"  # "icm3d organised W H": the cloud's (width, height)
@@ -87,10 +183,13 @@ def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
     from plyfile import PlyData, PlyElement
 
     converted = {name: _ply_dtype(np.asarray(v), name) for name, v in scalar_columns(columns).items()}
+    comments = ["written by icm3d"] + ([f"{ORGANISED_COMMENT} {organised[0]} {organised[1]}"] if organised else [])
+    if ascii and all(name.isascii() and len(name.split()) == 1 for name in converted):
+        _write_ascii_ply(path, converted, comments)
+        return
     n = len(next(iter(converted.values())))
     record = np.empty(n, dtype=[(name, v.dtype.newbyteorder("<")) for name, v in converted.items()])
     for name, values in converted.items():
         record[name] = values
     element = PlyElement.describe(record, "vertex")
-    comments = ["written by icm3d"] + ([f"{ORGANISED_COMMENT} {organised[0]} {organised[1]}"] if organised else [])
     PlyData([element], text=ascii, byte_order="<", comments=comments).write(str(path))
