@@ -63,7 +63,7 @@ def test_truncated(tmp_path, suffix):
 
 @pytest.mark.parametrize("damage,message", [
     ("half the rows", "declares 500 points but the file holds 250 data rows"),
-    ("cut mid-row", "data row 301 holds 1 values, the header's fields"),
+    ("cut mid-row", "data row 301 holds 1 values, not 6"),
     ("a junk row", "data row 8 holds a value that is not a number"),
     ("a short row", "data row 8 holds 2 values"),
     ("rows that make up for each other", "data row 8 holds"),  # as many values in all as the header says

@@ -55,3 +55,35 @@ def write_rows(f, columns: list[np.ndarray], chunk: int = 200_000) -> None:
     for start in range(0, n, chunk):
         rows = zip(*(v[start:start + chunk].tolist() for v in columns))
         f.write("".join(line % row for row in rows).encode("ascii"))
+
+
+def number_rows(raw: list[bytes], width: int, before: int, path, noun: str = "data row") -> np.ndarray:
+    """The lines ``raw`` (blank ones skipped) as a float64 ``(rows, width)`` table; a line of
+    another width or with a value that is not a number is an input error naming it (``before``:
+    the rows read so far, for its number)."""
+    from icm3d_cli.errors import InputError
+
+    text = b"".join(raw)
+    counts = values_per_line(text)
+    counts = counts[counts > 0]
+    wrong = np.flatnonzero(counts != width)
+    if len(wrong):
+        raise InputError(f"{noun} {before + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, not "
+                         f"{width} (truncated or malformed)", path)
+    values = parse_numbers(text)
+    if values is None or values.size != len(counts) * width:
+        raise InputError(bad_row_message(raw, before), path)
+    return values.reshape(-1, width)
+
+
+def whole_numbers(values: np.ndarray, dtype: np.dtype, name: str, path) -> np.ndarray:
+    """Parsed ``values`` as the integer ``dtype`` they are declared in; nan, a fraction or a value
+    out of its range is an input error naming the field."""
+    from icm3d_cli.errors import InputError
+
+    info = np.iinfo(dtype)
+    whole = np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max)
+    if not whole.all():
+        raise InputError(f"field {name} ({np.dtype(dtype)}) holds {float(values[~whole].flat[0]):g}, not a whole "
+                         "number of its type", path)
+    return values.astype(dtype)

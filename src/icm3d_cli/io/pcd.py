@@ -17,7 +17,7 @@ import numpy as np
 
 from icm3d_cli.errors import InputError
 from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable
-from icm3d_cli.io.numbers import bad_row_message, parse_numbers, values_per_line, write_rows
+from icm3d_cli.io.numbers import number_rows, whole_numbers, write_rows
 from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
@@ -142,26 +142,17 @@ def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> tuple[n
     with open(path, "rb") as f:
         f.seek(header.offset)
         while raw := list(itertools.islice(f, chunk)):
-            text = b"".join(raw)
-            counts = values_per_line(text)
-            counts = counts[counts > 0]  # blank lines are no rows
-            wrong = np.flatnonzero(counts != width)
-            if len(wrong):
-                raise InputError(f"data row {rows + int(wrong[0]) + 1} holds {int(counts[wrong[0]])} values, the "
-                                 f"header's fields {width} (truncated or malformed)", path)
-            values = parse_numbers(text)
-            if values is None or values.size != len(counts) * width:
-                raise InputError(bad_row_message(raw, rows), path)
-            parts.append(values.reshape(-1, width))
+            block = number_rows(raw, width, rows, path)  # blank lines are no rows
+            parts.append(block)
             if wide:
-                tokens = np.array(text.split()).reshape(-1, width)
+                tokens = np.array(b"".join(raw).split()).reshape(-1, width)
                 for j in wide:
                     try:
                         exact[j].append(tokens[:, starts[j]:starts[j] + header.counts[j]].astype(header.types[j]))
                     except (ValueError, OverflowError):
                         raise InputError(f"field {header.fields[j]} ({header.types[j]}) holds a value that is not a "
                                          "whole number of its type", path) from None
-            rows += len(counts)
+            rows += len(block)
     if rows != header.points:
         raise InputError(f"the header declares {header.points:,} points but the file holds {rows:,} data rows "
                          "(truncated or malformed)", path)
@@ -186,11 +177,8 @@ def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> 
                 values = values.astype("<f4").view("<u4")  # the float itself, printed as a float
                 dtype = np.dtype("<u4")
             elif dtype.kind in "iu":
-                info = np.iinfo(dtype)
-                whole = np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max)
-                if not whole.all():
-                    bad = float(values[~whole].flat[0])
-                    raise InputError(f"field {name} ({dtype}) holds {bad:g}, not a whole number of its type", path)
+                out.append(whole_numbers(values, dtype, name, path))
+                continue
             out.append(values.astype(dtype))
         return out
     record = header.record()

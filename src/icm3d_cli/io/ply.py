@@ -76,7 +76,7 @@ def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np
     with scalar properties only, parsed here; None for any other PLY (plyfile reads it)."""
     import itertools
 
-    from icm3d_cli.io.numbers import bad_row_message, parse_numbers, values_per_line
+    from icm3d_cli.io.numbers import number_rows, whole_numbers
 
     with open(path, "rb") as f:
         lines = []
@@ -104,33 +104,17 @@ def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np
         width = len(props)
         parts, rows = [], 0
         while rows < count and (raw := list(itertools.islice(f, min(chunk, count - rows)))):
-            text = b"".join(raw)
-            per_line = values_per_line(text)[: len(raw)]
-            if (per_line == 0).any():
+            if any(not line.strip() for line in raw):
                 return None  # blank lines inside the vertices: plyfile decides
-            wrong = np.flatnonzero(per_line != width)
-            if len(wrong):
-                raise InputError(f"vertex {rows + int(wrong[0]) + 1} holds {int(per_line[wrong[0]])} values, its "
-                                 f"properties {width} (truncated or malformed PLY)", path)
-            values = parse_numbers(text)
-            if values is None or values.size != len(raw) * width:
-                raise InputError(bad_row_message(raw, rows), path)
-            parts.append(values.reshape(-1, width))
+            parts.append(number_rows(raw, width, rows, path, "vertex"))
             rows += len(raw)
     if rows != count:
         raise InputError(f"the header declares {count:,} vertices but the file holds {rows:,} (truncated)", path)
     table = np.concatenate(parts) if parts else np.zeros((0, width))
     columns: dict[str, np.ndarray] = {}
     for j, (name, dtype) in enumerate(props):
-        values = table[:, j]
-        kind = np.dtype(dtype)
-        if kind.kind in "iu":
-            info = np.iinfo(kind)
-            whole = np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max)
-            if not whole.all():
-                raise InputError(f"property {name} ({kind}) holds {float(values[~whole][0]):g}, not a whole "
-                                 "number of its type", path)
-        columns[name] = values.astype(np.dtype(dtype).newbyteorder("="))
+        native = np.dtype(dtype).newbyteorder("=")
+        columns[name] = whole_numbers(table[:, j], native, name, path) if native.kind in "iu" else table[:, j].astype(native)
     return columns, comments, [e[0] for e in elements[1:] if e[1] > 0]
 
 
