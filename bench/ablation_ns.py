@@ -62,7 +62,7 @@ def overlap_rates(ns_values: list[int], spec: str = "synthetic:indoor:8") -> dic
         tiling = tile(scan, BlockConfig(), seed=0)
         for i in range(len(tiling)):
             n = int(tiling.num_valid[i])
-            idx = tiling.indices[i, :n]
+            idx = tiling.rows(i, i + 1, n)[0]
             xyz, inst = scan.xyz[idx], scan.instance[idx]
             if not (inst > 0).any():
                 continue

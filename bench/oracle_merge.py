@@ -27,7 +27,7 @@ def oracle_blocks(tiling, instance: np.ndarray, semantic: np.ndarray, min_points
     from icm3d_cli.pipeline.merge import BlockPrediction
 
     for s in range(len(tiling)):
-        rows = tiling.indices[s, :tiling.num_valid[s]]
+        rows = tiling.rows(s, s + 1, int(tiling.num_valid[s]))[0]
         inst = instance[rows]
         ids, local, counts = np.unique(inst, return_inverse=True, return_counts=True)
         keep = (ids > 0) & (counts >= max(min_points, min_share * len(rows)))

@@ -444,3 +444,32 @@ def test_ascii_ply_read_here_matches_plyfile_and_its_writer_reads_back_exactly(t
         (tmp_path / f"{name}.ply").write_text("\n".join(bad) + "\n")
         with pytest.raises(InputError):
             read_scan(tmp_path / f"{name}.ply")
+
+
+def test_ascii_ply_headers_the_text_path_leaves_to_plyfile_or_refuses(tmp_path):
+    import icm3d_cli.io.ply as ply
+
+    def write(name, header, rows):
+        (tmp_path / name).write_text("ply\n" + header + "end_header\n" + "".join(r + "\n" for r in rows))
+        return tmp_path / name
+
+    body = ["0 0 0", "1 1 1"]
+    tabbed = write("tab.ply", "format ascii 1.0\ncomment\ticm3d organised 2 1\nelement vertex 2\n"
+                   "property float x\nproperty float y\nproperty float z\n", body)
+    assert read_scan(tabbed).organised == (2, 1)
+    for name, header in (("twice.ply", "format ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                                       "property float z\nproperty float x\n"),
+                         ("v2.ply", "format ascii 2.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                                    "property float z\n"),
+                         ("early.ply", "format ascii 1.0\nproperty float w\nelement vertex 2\nproperty float x\n"
+                                       "property float y\nproperty float z\n")):
+        assert ply._read_ascii_vertices(write(name, header, body if name != "twice.ply" else ["0 0 0 0", "1 1 1 1"])) is None
+    with pytest.raises(InputError):
+        read_scan(tmp_path / "twice.ply")  # plyfile refuses a property named twice
+    short = write("short.ply", "format ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                  "property float z\nelement face 1\nproperty list uchar int vertex_indices\n", ["0 0 0", "1 1 1", "3 0 1"])
+    with pytest.raises(InputError, match="truncated"):
+        read_scan(short)  # a face line read as the third vertex leaves the face missing
+    with pytest.raises(InputError, match="PLY cannot hold"):
+        write_scan(tmp_path / "name.ply", Scan(xyz=np.zeros((2, 3), np.float32), extra={"höhe": np.ones(2, np.float32)}))
+    assert not list(tmp_path.glob(".name*"))

@@ -14,6 +14,14 @@ UTM_METRES = ('PROJCS["WGS 84 / UTM zone 32N",GEOGCS["WGS 84",DATUM["WGS_1984",S
               'UNIT["degree",0.0174532925199433]],PROJECTION["Transverse_Mercator"],UNIT["metre",1],'
               'AUTHORITY["EPSG","32632"]]')
 US_FEET = UTM_METRES.replace('UNIT["metre",1]', 'UNIT["US survey foot",0.304800609601219]')
+WKT2_GEOGRAPHIC = ('GEOGCRS["WGS 84",DATUM["WGS 84",ELLIPSOID["WGS 84",6378137,298.257,LENGTHUNIT["metre",1]]],'
+                   'CS[ellipsoidal,2],AXIS["lat",north,ANGLEUNIT["degree",0.0174532925199433]]]')
+WKT2_FEET = ('PROJCRS["NAD83 / NY Long Island (ftUS)",BASEGEOGCRS["NAD83",DATUM["NAD83",ELLIPSOID["GRS 1980",6378137,'
+             '298.257,LENGTHUNIT["metre",1]]]],CONVERSION["SPCS83",METHOD["LCC"],PARAMETER["Easting",984250,'
+             'LENGTHUNIT["US survey foot",0.304800609601219]]],CS[Cartesian,2],AXIS["x",east,'
+             'LENGTHUNIT["US survey foot",0.304800609601219]]]')
+BOUND_FEET = (f'BOUNDCRS[SOURCECRS[{WKT2_FEET}],TARGETCRS[{WKT2_GEOGRAPHIC}],ABRIDGEDTRANSFORMATION["t",METHOD["H"],'
+              'PARAMETER["Scale difference",0,SCALEUNIT["parts per million",1E-06]]]]')
 GEOGRAPHIC = 'GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257]],UNIT["degree",0.0174532925199433]]'
 
 
@@ -47,6 +55,9 @@ def test_the_units_a_las_file_declares_are_read_and_named(tmp_path):
     name, metres = read_scan(_las(tmp_path, "ft.las", US_FEET)).units
     assert name == "US survey foot" and metres == pytest.approx(1200 / 3937)
     assert read_scan(_las(tmp_path, "geo.las", GEOGRAPHIC)).units is None  # degrees: no length unit
+    assert read_scan(_las(tmp_path, "geo2.las", WKT2_GEOGRAPHIC)).units is None  # not its ellipsoid's metres
+    for name, wkt in (("feet2.las", WKT2_FEET), ("bound.las", BOUND_FEET)):  # not the bound CRS's ppm
+        assert read_scan(_las(tmp_path, name, wkt)).units == ("US survey foot", 0.304800609601219), name
     assert read_scan(_las(tmp_path, "keys.las", geokey_units=9003)).units[0] == "US survey foot"
     assert read_scan(_las(tmp_path, "none.las")).units is None
     from typer.testing import CliRunner
@@ -61,7 +72,10 @@ def test_the_units_a_las_file_declares_are_read_and_named(tmp_path):
     assert "millimetres" in unit_warning(xyz, 1.0, None) or "centimetres" in unit_warning(xyz, 1.0, None)
     feet = unit_warning(xyz, 1.0, ("US survey foot", 1200 / 3937))
     assert "declares US survey foot" in feet and "--scale 0.3048006096" in feet
-    assert unit_warning(xyz, 1200 / 3937, ("US survey foot", 1200 / 3937)) is None
+    assert unit_warning(xyz, 1200 / 3937, ("US survey foot", 1200 / 3937)) is None  # the --scale it names
+    inverse = unit_warning(xyz, 3937 / 1200, ("US survey foot", 1200 / 3937))
+    assert "does not turn that into metres" in inverse and "--scale 0.3048006096" in inverse
+    assert "does not turn that into metres" in unit_warning(xyz, 0.001, ("metre", 1.0))
 
 
 def test_an_outdoor_sized_scan_is_named_for_the_indoor_models_and_a_large_metre_site_is_not_a_units_mistake():
@@ -75,3 +89,8 @@ def test_an_outdoor_sized_scan_is_named_for_the_indoor_models_and_a_large_metre_
         check_area(site, BlockConfig(), metres=True)
     with pytest.raises(InputError, match="check its units"):
         check_area(site, BlockConfig())
+    from icm3d_cli.pipeline.segment import declared_metres
+
+    feet = ("US survey foot", 1200 / 3937)
+    assert declared_metres(feet, 1200 / 3937) and not declared_metres(feet, 3937 / 1200) and not declared_metres(None, 1.0)
+    assert declared_metres(("metre", 1.0), 1.0) and not declared_metres(("metre", 1.0), 0.001)

@@ -13,7 +13,8 @@ from icm3d_cli.cli.console import error_line, info, report_errors
 def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: bool, label_map: Path | None,
                    classes: Path | None, fields: str | None, color_by: str) -> None:
     from icm3d_cli.errors import UsageError
-    from icm3d_cli.export.clouds import expand_labelled, export_cloud, load_labelled, parse_label_map, read_class_list
+    from icm3d_cli.export.clouds import (expand_labelled, export_cloud, load_labelled, parse_label_map, read_class_list,
+                                         warn_unknown_label_map_keys)
     from icm3d_cli.io.atomic import check_out_dir
 
     if out_dir is not None:
@@ -23,10 +24,12 @@ def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: 
     names = read_class_list(classes) if classes else None
     paths = expand_labelled(inputs)
     failures, last_code = 0, 0
+    warned: set[tuple[str, ...]] = set()  # --label-map keys naming no class: said once a run
     for path in paths:
         try:
             with report_errors():
                 cloud = load_labelled(path, names, fields)
+                warn_unknown_label_map_keys(mapping, cloud.class_names, warned)
                 try:
                     written = export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by)
                 except OSError as e:  # e.g. no permission beside the input (the file: a temporary name)

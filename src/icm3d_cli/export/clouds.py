@@ -238,18 +238,16 @@ def parse_label_map(path: Path) -> dict[str, str]:
     return out
 
 
-_WARNED_KEYS: set[tuple[str, ...]] = set()
-
-
-def warn_unknown_label_map_keys(label_map: Mapping[str, str] | None, class_names: Sequence[str]) -> None:
-    """Name (once per run) the --label-map entries that match no class name or index: a typo
-    would otherwise leave that class at its default code silently."""
+def warn_unknown_label_map_keys(label_map: Mapping[str, str] | None, class_names: Sequence[str],
+                                 warned: set[tuple[str, ...]]) -> None:
+    """Name the --label-map entries that match no class name or index (a typo would otherwise
+    leave that class at its default code silently), once per set of them in ``warned`` (one run)."""
     if not label_map:
         return
     known = {n for n in class_names} | {n.lower() for n in class_names} | {str(k) for k in range(len(class_names))}
     unknown = tuple(sorted(k for k in label_map if k not in known))
-    if unknown and unknown not in _WARNED_KEYS:
-        _WARNED_KEYS.add(unknown)
+    if unknown and unknown not in warned:
+        warned.add(unknown)
         log.warning("--label-map names %s, which %s none of the classes (%s)", ", ".join(map(repr, unknown)),
                     "is" if len(unknown) == 1 else "are", ", ".join(class_names))
 
@@ -723,7 +721,6 @@ def export_cloud(cloud: Labelled, to: str, out: Path, overwrite: bool = False,
                  label_map: Mapping[str, str] | None = None, color_by: str = "instance") -> Exported:
     """Write one labelled cloud as ``to``: the main output file and the instances it holds (every
     instance, except for ``scannet``, which leaves out classes without a ScanNet id)."""
-    warn_unknown_label_map_keys(label_map, cloud.class_names)
     if to == "scannet":
         return write_scannet(cloud, out, overwrite, label_map)
     every = len(cloud.instance_ids())
@@ -750,8 +747,10 @@ def export_files(inputs: Sequence[str | Path], to: str, out_dir: Path | None = N
     mapping = parse_label_map(label_map) if label_map else None
     names = read_class_list(classes) if classes else None
     out = []
+    warned: set[tuple[str, ...]] = set()
     for path in expand_labelled(inputs):
         cloud = load_labelled(path, names, fields)
+        warn_unknown_label_map_keys(mapping, cloud.class_names, warned)
         out.append(export_cloud(cloud, to, out_dir or path.parent, overwrite, mapping, color_by).path)
     return out
 

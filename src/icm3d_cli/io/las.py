@@ -68,6 +68,23 @@ def _why_unreadable(laspy, path: Path, error: Exception) -> str:
     return f"unreadable LAS/LAZ ({error})"
 
 
+def _projected_section(wkt: str) -> str | None:
+    """The projected CRS of a WKT (1 or 2; inside a compound or bound CRS too), brackets and all;
+    None when there is none (a geographic CRS: its coordinates are angles)."""
+    import re
+
+    found = re.search(r"\b(PROJCS|PROJCRS|PROJECTEDCRS)\s*[\[(]", wkt)
+    if found is None:
+        return None
+    depth = 0
+    for i in range(found.end() - 1, len(wkt)):
+        depth += wkt[i] in "[("
+        depth -= wkt[i] in "])"
+        if depth == 0:
+            return wkt[found.start():i + 1]
+    return wkt[found.start():]
+
+
 # GeoTIFF's ProjLinearUnitsGeoKey (3076) codes (EPSG units)
 GEOTIFF_UNITS = {9001: ("metre", 1.0), 9002: ("foot", 0.3048), 9003: ("US survey foot", 1200 / 3937),
                  9036: ("kilometre", 1000.0)}
@@ -83,13 +100,13 @@ def crs_units(header) -> tuple[str, float] | None:
     for vlr in list(header.vlrs) + list(getattr(header, "evlrs", None) or []):
         kind = type(vlr).__name__
         if kind == "WktCoordinateSystemVlr":
-            text = str(getattr(vlr, "string", "")).split("VERT_CS")[0].split("VERTCRS")[0]
-            found = re.findall(r'(?:LENGTH)?UNIT\[\s*"([^"]+)"\s*,\s*([0-9.eE+-]+)', text)
+            projected = _projected_section(str(getattr(vlr, "string", "")))
+            if projected is None:
+                return None  # geographic (degrees) or no CRS the coordinates could be metres in
+            found = re.findall(r'(?<![A-Z])(?:LENGTH)?UNIT\[\s*"([^"]+)"\s*,\s*([0-9.eE+-]+)', projected)
             linear = [(name, float(f)) for name, f in found if not any(a in name.lower() for a in ANGULAR)]
-            if found and not linear:
-                return None  # a geographic CRS: degrees
             if linear:
-                return linear[-1]
+                return linear[-1]  # the projected CRS's own (after its base CRS's ellipsoid and angles)
         if kind == "GeoKeyDirectoryVlr":
             for key in getattr(vlr, "geo_keys", []):
                 if key.id == 3076 and key.tiff_tag_location == 0 and key.value_offset in GEOTIFF_UNITS:

@@ -81,26 +81,36 @@ def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np
     with open(path, "rb") as f:
         lines = []
         for raw in itertools.islice(f, 10_000):
-            lines.append(raw.decode("ascii", errors="replace").strip())
+            if not raw.isascii():
+                return None  # plyfile's rules for names that are not ASCII
+            lines.append(raw.decode("ascii").strip())
             if lines[-1] == "end_header":
                 break
         else:
             return None
         words = [line.split() for line in lines]
-        if len(words) < 2 or words[1][:2] != ["format", "ascii"]:
+        if len(words) < 2 or words[1] != ["format", "ascii", "1.0"]:
             return None
-        comments = [line[len("comment "):] for line in lines if line.startswith("comment ")]
+        comments = [w[1] if len(w) > 1 else "" for w in (line.split(None, 1) for line in lines) if w[:1] == ["comment"]]
         elements: list[tuple[str, int, list[tuple[str, str]]]] = []
-        for w in words:
+        for w in words[2:-1]:
             if w[:1] == ["element"] and len(w) == 3 and w[2].isdigit():
                 elements.append((w[1], int(w[2]), []))
-            elif w[:1] == ["property"] and len(elements) == 1:  # the later elements' are not read
+            elif w[:1] == ["property"]:
+                if not elements:
+                    return None  # a property before any element: plyfile refuses it
+                if len(elements) > 1:
+                    continue  # the later elements' are not read
                 if len(w) != 3 or w[1] not in PLY_TYPES:
                     return None  # a list property of the vertices (or an unknown type): plyfile's work
                 elements[-1][2].append((w[2], PLY_TYPES[w[1]]))
+            elif w[:1] not in (["comment"], ["obj_info"], []):
+                return None  # anything else: plyfile decides
         if not elements or elements[0][0] != "vertex" or not elements[0][2]:
             return None
         _, count, props = elements[0]
+        if len({name for name, _ in props}) != len(props):
+            return None  # a property named twice: plyfile refuses it
         width = len(props)
         parts, rows = [], 0
         while rows < count and (raw := list(itertools.islice(f, min(chunk, count - rows)))):
@@ -108,6 +118,10 @@ def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np
                 return None  # blank lines inside the vertices: plyfile decides
             parts.append(number_rows(raw, width, rows, path, "vertex"))
             rows += len(raw)
+        later = sum(c for _, c, _ in elements[1:])
+        if rows == count and later and sum(1 for line in f if line.strip()) < later:
+            raise InputError(f"the header declares {count:,} vertices and {later:,} more rows (faces...) than the "
+                             "file holds (truncated)", path)
     if rows != count:
         raise InputError(f"the header declares {count:,} vertices but the file holds {rows:,} (truncated)", path)
     table = np.concatenate(parts) if parts else np.zeros((0, width))
@@ -167,8 +181,11 @@ def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
     from plyfile import PlyData, PlyElement
 
     converted = {name: _ply_dtype(np.asarray(v), name) for name, v in scalar_columns(columns).items()}
+    for name in converted:
+        if not name.isascii() or len(name.split()) != 1:
+            raise InputError(f"field {name!r} has a name PLY cannot hold (one word of ASCII): rename it, or write NPZ")
     comments = ["written by icm3d"] + ([f"{ORGANISED_COMMENT} {organised[0]} {organised[1]}"] if organised else [])
-    if ascii and all(name.isascii() and len(name.split()) == 1 for name in converted):
+    if ascii:
         _write_ascii_ply(path, converted, comments)
         return
     n = len(next(iter(converted.values())))

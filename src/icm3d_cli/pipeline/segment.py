@@ -264,6 +264,12 @@ def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
     return (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
 
 
+def declared_metres(units: tuple[str, float] | None, scale: float) -> bool:
+    """True when the file declares its unit (``units``: name, metres per unit) and the coordinates
+    times ``scale`` are metres (``scale`` is that many metres per unit)."""
+    return units is not None and abs(scale - units[1]) <= 1e-6 * units[1]
+
+
 def unit_warning(xyz: np.ndarray, scale: float = 1.0, units: tuple[str, float] | None = None) -> str | None:
     """A warning when the file declares coordinates in another unit than metres (``units``, from a
     LAS file's coordinate system) and ``--scale`` does not turn them into metres, or, when it
@@ -271,12 +277,13 @@ def unit_warning(xyz: np.ndarray, scale: float = 1.0, units: tuple[str, float] |
     centimetres; else None."""
     if units is not None:
         name, metres = units
-        if abs(metres * scale - 1.0) <= 1e-6 or abs(metres - 1.0) <= 1e-9:
+        if declared_metres(units, scale):
             return None  # metres, as declared or as --scale makes them
         if scale == 1.0:
             return (f"its coordinate system declares {name} ({metres:.10g} m): pass --scale {metres:.10g} "
                     "(outputs keep the input's coordinates)")
-        return None
+        return (f"its coordinate system declares {name} ({metres:.10g} m), but --scale {scale:g} does not turn "
+                f"that into metres: pass --scale {metres:.10g}")
     extent = finite_extent(xyz, scale)
     if extent is None:
         return None
@@ -437,8 +444,7 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     if options.up != "z":
         local = upright(local, options.up)
         local -= local.min(axis=0)
-    metres = scan.units is not None and abs(scan.units[1] * options.scale - 1.0) <= 1e-6
-    check_area(local, options.block_config(model), metres)
+    check_area(local, options.block_config(model), declared_metres(scan.units, options.scale))
     keep, owner = voxel_thin(local, options.voxel(model))
     sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])
     timings["thin"] = time.perf_counter() - t0
