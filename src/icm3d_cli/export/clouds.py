@@ -531,8 +531,8 @@ def las_point_format(scan: Scan) -> int:
 
 def copy_las_identity(source, header) -> None:
     """The source LAS header's identity on the export's: file source id, project GUID, system
-    identifier and the GPS time type (standard GPS time, not week seconds); the export names
-    icm3d as the generating software."""
+    identifier and the GPS time type (the source's, standard GPS time or week seconds, as its
+    gps_time values are); the export names icm3d as the generating software."""
     header.file_source_id = source.file_source_id
     header.uuid = source.uuid
     header.system_identifier = source.system_identifier
