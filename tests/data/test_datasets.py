@@ -172,6 +172,37 @@ def test_folder_with_classes_txt(tmp_path):
     np.testing.assert_array_equal(scan.instance, np.arange(30) % 5)
 
 
+def test_folder_of_pcd_and_las_scans(tmp_path):
+    """PCD files with label fields and LAS files with instance/semantic extra bytes (as the LAS
+    export writes them) are training scans too; a LAS file's own classification is no class."""
+    laspy = pytest.importorskip("laspy")
+    from icm3d_cli.io import write_scan
+
+    write_scan(tmp_path / "a.pcd", _labelled(40, None))
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales = [0.001] * 3
+    header.add_extra_dims([laspy.ExtraBytesParams(name=k, type=np.int32) for k in ("instance", "semantic")])
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = np.random.default_rng(1).random((3, 25))
+    las.instance, las.semantic = np.arange(25, dtype=np.int32) % 5, np.arange(25, dtype=np.int32) % 3
+    las.classification = np.full(25, 2, np.uint8)  # ASPRS ground: not a label
+    las.write(str(tmp_path / "b.las"))
+    plain = laspy.LasData(laspy.LasHeader(point_format=6, version="1.4"))
+    plain.x, plain.y, plain.z = np.zeros((3, 4))
+    if laspy.LazBackend.detect_available():
+        plain.write(str(tmp_path / "sub_plain.laz"))  # no labels at all
+    (tmp_path / "classes.txt").write_text("wall\nchair\ntable\n")
+    ds = open_dataset(f"folder:{tmp_path}")
+    by_name = {s.name: s for s in ds.scenes}
+    assert set(by_name) >= {"a", "b"}
+    a, b = by_name["a"].load(), by_name["b"].load()
+    np.testing.assert_array_equal(a.instance, np.arange(40) % 5)
+    np.testing.assert_array_equal(b.semantic, np.arange(25) % 3)
+    if "sub_plain" in by_name:
+        with pytest.raises(InputError, match="has no instance and semantic labels"):
+            by_name["sub_plain"].load()
+
+
 def test_folder_leaves_out_segment_outputs_and_says_so(tmp_path, caplog):
     """``X.icm3d.ply`` beside ``X.ply`` (segment's default place) holds predictions: training on
     them as ground truth would teach the model its own mistakes and leak held-out rooms."""

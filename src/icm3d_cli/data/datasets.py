@@ -182,7 +182,7 @@ def _s3dis(path: Path, spec: str) -> Dataset:
 def _folder(path: Path, spec: str) -> Dataset:
     files = folder_data.scan_files(path)
     if not files:
-        raise UsageError(f"dataset spec {spec!r}: no .ply or .npz files in {path}")
+        raise UsageError(f"dataset spec {spec!r}: no labelled scans ({', '.join(folder_data.SUFFIXES)}) in {path}")
     names = folder_data.class_names(path, files)
     scenes = tuple(
         SceneRef(f.relative_to(path).with_suffix("").as_posix(), folder_data.room_of(path, f), partial(folder_data.load_labelled, f, names))

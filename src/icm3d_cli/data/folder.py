@@ -1,7 +1,8 @@
 """A folder of the user's own labelled scans: ``.ply`` files with ``instance`` / ``semantic``
-vertex properties, or ``.npz`` files with ``instance`` / ``semantic`` arrays (the project's file
-contract: instance 0 = none, semantic = index into the class list, -1 = ignored), found
-recursively and read with :func:`icm3d_cli.io.read_scan`.
+vertex properties, ``.npz`` files with ``instance`` / ``semantic`` arrays, ``.pcd`` files with
+such fields, or ``.las`` / ``.laz`` files with such extra-bytes dimensions (as ``icm3d export
+--to las`` writes them; the project's file contract: instance 0 = none, semantic = index into
+the class list, -1 = ignored), found recursively and read with :func:`icm3d_cli.io.read_scan`.
 
 The class list comes from ``classes.txt`` in the folder (one name per line, in index order;
 blank lines and ``#`` comments skipped), else from the ``class_names`` the first file carries
@@ -29,7 +30,7 @@ from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
 
-SUFFIXES = (".ply", ".npz")
+SUFFIXES = (".ply", ".npz", ".pcd", ".las", ".laz")
 CLASS_FILE = "classes.txt"
 
 
