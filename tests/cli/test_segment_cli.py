@@ -284,7 +284,7 @@ def test_outputs_of_another_input_with_the_same_name_are_not_taken_as_done(tmp_p
 def test_an_export_run_from_another_folder_never_replaces_the_segmented_scan(tmp_path, model, monkeypatch):
     """segment records the scan's absolute path (``input_path``) beside the path it was given, so
     an export run from another folder still knows the scan it must not replace (``--to npz`` of
-    ``room.npz`` would be named like it), even with --overwrite."""
+    ``room.npz`` would be named like it, so it is named ``room.icm3d.npz``), even with --overwrite."""
     scans = tmp_path / "site"
     scans.mkdir()
     scan_file(scans / "room.npz")
@@ -294,8 +294,8 @@ def test_an_export_run_from_another_folder_never_replaces_the_segmented_scan(tmp
     doc = json.loads((tmp_path / "labelled" / "room.icm3d.json").read_text())
     assert doc["input"] == "site/room.npz" and doc["input_path"] == str((scans / "room.npz").resolve())
     monkeypatch.chdir(scans)
-    refused = run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", ".", "--overwrite")
-    assert refused.exit_code == 2 and "segmented from" in refused.stderr
+    beside = run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", ".", "--overwrite")
+    assert beside.exit_code == 0 and (scans / "room.icm3d.npz").is_file()  # not room.npz, the scan itself
     assert (scans / "room.npz").read_bytes() == before
     assert run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", "exported").exit_code == 0
 

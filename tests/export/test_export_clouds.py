@@ -214,9 +214,9 @@ def test_las_keeps_the_input_fields_and_never_replaces_the_source_scan(tmp_path)
     write_scan(tmp_path / "site.icm3d.ply", read_scan(scan_path),
                Segmentation(instance, np.where(instance > 0, CHAIR, -1).astype(np.int32), np.full(n, 0.5, np.float32)))
     (tmp_path / "site.icm3d.json").write_text(json.dumps({"input": str(scan_path), "classes": list(INDOOR_CLASSES)}))
-    for extra in ([], ["--overwrite"]):
-        refused = run("export", tmp_path / "site.icm3d.ply", "--to", "las", *extra)
-        assert refused.exit_code == 2 and "segmented from" in refused.stderr
+    for extra in ([], ["--overwrite"]):  # beside the scan it came from: named X.icm3d.las, never X.las
+        beside = run("export", tmp_path / "site.icm3d.ply", "--to", "las", *extra)
+        assert beside.exit_code == 0 and (tmp_path / "site.icm3d.las").is_file()
         assert scan_path.read_bytes() == before
     assert run("export", tmp_path / "site.icm3d.ply", "--to", "las", "-o", tmp_path / "out").exit_code == 0
     las = laspy.read(str(tmp_path / "out" / "site.las"))

@@ -35,8 +35,9 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   input's classification as ``input_classification``).
 
 No export replaces the file it reads, nor the scan that file was segmented from (the summary's
-``input_path`` and ``input``: ``X.las`` segmented beside itself would otherwise be replaced by
-its ``--to las`` export), not even with ``--overwrite``, wherever the export runs from.
+``input_path`` and ``input``), not even with ``--overwrite``, wherever the export runs from: a
+cloud export named like either is named ``X.icm3d.<ext>`` instead (``X.las`` segmented beside
+itself exports to ``X.icm3d.las``; :meth:`Labelled.target`).
 - ``pcd``, ``npz``: every field, as ``icm3d convert`` writes them. The PCD is made for PCL
   (:func:`pcl_ready`): ``label`` (uint32, ``U 4``: the instance id, 0 for none) is the field
   PCL's ``PointXYZL`` and ``PointXYZRGBL`` read (PCL matches a field by name and type, so the
@@ -100,6 +101,16 @@ class Labelled:
     scored: bool = True
     # the summary's score of each instance, by id, with its point count: the figures segment printed
     summary_scores: Mapping[int, tuple[float, int]] = field(default_factory=dict)
+
+    def target(self, out: Path, suffix: str) -> Path:
+        """``out/X.<suffix>``, or ``out/X.icm3d.<suffix>`` where that name is taken by the file
+        this cloud was read or segmented from (``site.las`` segmented beside itself exports to
+        ``site.icm3d.las``; the ``.icm3d.`` marks it as predictions wherever icm3d meets it)."""
+        path = out / f"{self.name}.{suffix}"
+        if path.resolve() in self.protected:
+            log.info("%s is the scan %s came from: writing %s.icm3d.%s", path.name, self.name, self.name, suffix)
+            return out / f"{self.name}.icm3d.{suffix}"
+        return path
 
     def check_target(self, path: Path, overwrite: bool) -> None:
         """Refuse ``path`` if it is one of :attr:`protected` (whatever ``overwrite``), else if it
@@ -468,7 +479,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
         raise UsageError(f"{suffix.upper()} export needs laspy: install the extra with  pip install 'icm3d[las]'") from None
     if suffix == "laz" and not laspy.LazBackend.detect_available():
         raise UsageError("LAZ export needs a LAZ backend: install the extra with  pip install 'icm3d[las]' (lazrs)")
-    path = out / f"{cloud.name}.{suffix}"
+    path = cloud.target(out, suffix)
     cloud.check_target(path, overwrite)
     scan = cloud.scan
     finite = scan.finite_mask()
@@ -649,7 +660,7 @@ def las_fields(cloud: Labelled, point_format) -> tuple[dict[str, np.ndarray], di
 def write_csv(cloud: Labelled, out: Path, overwrite: bool) -> Path:
     from icm3d_cli.io.fields import output_columns, scalar_columns
 
-    path = out / f"{cloud.name}.csv"
+    path = cloud.target(out, "csv")
     cloud.check_target(path, overwrite)
     columns = scalar_columns(output_columns(_plain(cloud), _segmentation(cloud)))
     formats = []
@@ -678,7 +689,7 @@ def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: 
         path = out / f"{cloud.name}.colored.ply"
         scan = coloured_scan(scan, seg, color_by)
     else:
-        path = out / f"{cloud.name}.{fmt}"
+        path = cloud.target(out, fmt)
     if fmt == "pcd":
         scan = pcl_ready(scan, seg)
     cloud.check_target(path, overwrite)
