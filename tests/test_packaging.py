@@ -33,7 +33,7 @@ def test_every_package_of_src_is_listed_and_the_shipped_folders_are_mapped():
 
 @pytest.mark.slow
 def test_a_wheel_carries_the_shipped_models_and_configs(tmp_path):
-    pytest.importorskip("setuptools", reason="building the wheel without network needs setuptools installed")
+    pytest.importorskip("setuptools", reason="building the wheel without network needs setuptools (the test extra)")
     source = tmp_path / "source"  # built from a copy: setuptools writes build/ beside the sources
     source.mkdir()
     for name in ("pyproject.toml", "README.md"):

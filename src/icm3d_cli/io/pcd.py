@@ -34,16 +34,6 @@ def _open3d():
     return o3d
 
 
-def _looks_like_pcd(path: Path) -> None:
-    """Check the header ourselves first to give a useful message (Open3D returns an empty cloud,
-    with a C++ warning, for anything it cannot parse)."""
-    with open(path, "rb") as f:
-        head = f.read(4096)
-    text = head.decode("ascii", errors="replace")
-    if "FIELDS" not in text or "DATA" not in text:
-        raise InputError("not a PCD file (no FIELDS/DATA header)", path)
-
-
 @dataclass(frozen=True)
 class PcdHeader:
     """What a PCD header declares. ``offset``: where the data starts. ``types``: NumPy dtypes."""
@@ -79,8 +69,12 @@ def _pcd_header(data: bytes) -> tuple[dict[str, list[str]], int]:
 
 
 def read_header(path: Path) -> PcdHeader:
+    """The header, checked here first for a useful message (Open3D returned an empty cloud, with
+    a C++ warning, for anything it could not parse)."""
     with open(path, "rb") as f:
         entries, offset = _pcd_header(f.read(65536))
+    if "FIELDS" not in entries or "DATA" not in entries:
+        raise InputError("not a PCD file (no FIELDS/DATA header)", path)
     fields = entries.get("FIELDS", [])
     n = len(fields)
     try:
@@ -160,10 +154,10 @@ def _ascii_table(path: Path, header: PcdHeader, chunk: int = 100_000) -> tuple[n
     return table, {j: np.concatenate(v) if v else np.zeros((0, header.counts[j]), header.types[j]) for j, v in exact.items()}
 
 
-def _field_values(path: Path, header: PcdHeader, ascii_chunk: int = 100_000) -> list[np.ndarray]:
+def _field_values(path: Path, header: PcdHeader) -> list[np.ndarray]:
     """Each field's values, ``(points, count)``, in its declared type (ascii or binary data)."""
     if header.data == "ascii":
-        table, exact = _ascii_table(path, header, ascii_chunk)
+        table, exact = _ascii_table(path, header)
         out, start = [], 0
         for j, (name, dtype, count) in enumerate(zip(header.fields, header.types, header.counts)):
             values = table[:, start:start + count]
@@ -255,7 +249,6 @@ def _open3d_columns(path: Path, header: PcdHeader) -> dict[str, np.ndarray]:
 def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
     """ascii and binary data are read here (PCL's layouts: padding fields, multi-value fields,
     colours packed as float or uint32); binary_compressed through Open3D."""
-    _looks_like_pcd(path)
     header = read_header(path)
     if header.data == "binary_compressed":
         columns = _open3d_columns(path, header)
