@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	@# torch first, pinned: the CPU build; a loose pin would pull a multi-GB CUDA build.
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[test,las]'
+	$(BIN)/python -m pip install -q -e '.[test,las,e57]'
 	touch $(STAMP)
 
 demo: $(STAMP)

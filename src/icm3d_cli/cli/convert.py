@@ -11,7 +11,7 @@ from icm3d_cli.cli.console import info, report_errors
 
 
 def convert(
-    source: Annotated[Path, typer.Argument(help="Input point cloud (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ).", show_default=False)],
+    source: Annotated[Path, typer.Argument(help="Input point cloud (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ, E57).", show_default=False)],
     target: Annotated[Path, typer.Argument(help="Output file: .ply, .npz or .pcd.", show_default=False)],
     fmt: Annotated[str | None, typer.Option("--format", help="Read the input as this format instead of by suffix.")] = None,
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME (NAME: a field, or a column number of a table without a header).")] = None,

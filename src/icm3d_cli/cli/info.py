@@ -60,8 +60,8 @@ def _field_list(names: list[str]) -> str:
 
 
 def info(
-    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ), folders of them, or globs.", show_default=False)],
-    fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las) instead of by suffix.")] = None,
+    inputs: Annotated[list[Path], typer.Argument(help="Point-cloud files (PLY, PCD, NPY, NPZ, TXT/XYZ/CSV, LAS/LAZ, E57), folders of them, or globs.", show_default=False)],
+    fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las, e57) instead of by suffix.")] = None,
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields: instance=NAME,semantic=NAME (NAME may be a column number for NPY/TXT).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object per file on stdout instead of a table.")] = False,
 ) -> None:

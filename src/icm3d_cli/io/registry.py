@@ -19,6 +19,7 @@ FORMATS: dict[str, tuple[str, ...]] = {
     "npz": (".npz",),
     "txt": (".txt", ".xyz", ".pts", ".csv"),
     "las": (".las", ".laz"),
+    "e57": (".e57",),
 }
 WRITABLE = ("ply", "npz", "pcd")
 
@@ -36,6 +37,8 @@ def _reader(fmt: str) -> Callable[[Path, FieldMap | None], Scan]:
         from icm3d_cli.io.text import read_text as reader
     elif fmt == "las":
         from icm3d_cli.io.las import read_las as reader
+    elif fmt == "e57":
+        from icm3d_cli.io.e57 import read_e57 as reader
     else:
         raise UsageError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
     return reader
