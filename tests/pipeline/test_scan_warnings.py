@@ -94,3 +94,21 @@ def test_an_outdoor_sized_scan_is_named_for_the_indoor_models_and_a_large_metre_
     feet = ("US survey foot", 1200 / 3937)
     assert declared_metres(feet, 1200 / 3937) and not declared_metres(feet, 3937 / 1200) and not declared_metres(None, 1.0)
     assert declared_metres(("metre", 1.0), 1.0) and not declared_metres(("metre", 1.0), 0.001)
+
+
+def test_a_few_far_points_do_not_make_a_room_outdoor_nor_millimetres():
+    """A laser scan of a room sees through its windows: a few points far out must not turn the
+    hints (outdoor, units) nor the area check against it."""
+    rng = np.random.default_rng(0)
+    room = rng.random((5000, 3)) * (8.0, 6.0, 3.0)
+    strays = np.array([[150.0, 3.0, 1.0], [4.0, -420.0, 2.0], [600.0, 500.0, 40.0]])  # 0.06 % of the points
+    xyz = np.r_[room, strays]
+    assert scale_hint(xyz, 1.0, 0.04, "indoor-synthetic") is None
+    assert scale_hint(room * (15, 15, 1), 1.0, 0.04, "indoor-synthetic")  # a 120 m site stays one
+    assert unit_warning(xyz) is None
+    assert "millimetres" in unit_warning(room * 1000)  # a room in millimetres is still found
+    far = np.r_[room, [[3000.0, 2500.0, 1.0]]]
+    with pytest.raises(InputError, match="only because of a few far points") as info:
+        check_area(far, BlockConfig(), metres=True)
+    assert "8 x 6 m" in str(info.value) and "crop those points" in str(info.value)
+    check_area(xyz, BlockConfig())  # 600 m x 920 m of windows: under the limit, tiled (only occupied windows cost)

@@ -264,6 +264,25 @@ def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
     return (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
 
 
+OUTLYING = 0.001  # the share of points at either end of each axis that the hints look past
+SAMPLE_ROWS = 1_000_000  # rows the hints' extent is taken over, evenly spaced through the scan
+
+
+def robust_extent(xyz: np.ndarray, scale: float = 1.0, share: float = OUTLYING) -> np.ndarray | None:
+    """Per-axis extent ``(3,)`` float64 of the finite rows of ``xyz`` times ``scale`` without the
+    ``share`` most outlying of them at either end of each axis (a laser scanner's strays through a
+    window or a door, a glitched point: a room stays a room); None if none is finite. Taken over
+    at most :data:`SAMPLE_ROWS` evenly spaced rows (enough for a hint)."""
+    sample = xyz[:: max(1, -(-len(xyz) // SAMPLE_ROWS))]
+    sample = sample[np.isfinite(sample).all(axis=1)].astype(np.float64)
+    if not len(sample):
+        return None
+    k = int(share * len(sample))
+    low = np.partition(sample, k, axis=0)[k]
+    high = np.partition(sample, len(sample) - 1 - k, axis=0)[len(sample) - 1 - k]
+    return (high - low) * scale
+
+
 def declared_metres(units: tuple[str, float] | None, scale: float) -> bool:
     """True when the file declares its unit (``units``: name, metres per unit) and the coordinates
     times ``scale`` are metres (``scale`` is that many metres per unit)."""
@@ -284,7 +303,7 @@ def unit_warning(xyz: np.ndarray, scale: float = 1.0, units: tuple[str, float] |
                     "(outputs keep the input's coordinates)")
         return (f"its coordinate system declares {name} ({metres:.10g} m), but --scale {scale:g} does not turn "
                 f"that into metres: pass --scale {metres:.10g}")
-    extent = finite_extent(xyz, scale)
+    extent = robust_extent(xyz, scale)
     if extent is None:
         return None
     widest = float(extent.max())
@@ -303,8 +322,9 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
     worlds: a room model (1 m blocks, centimetre voxels) on a scan no more than 3 m across and
     1.5 m high (a table seen from a robot's camera, floor around it included; a room's walls stand
     higher), whose objects would be a few voxels each, or a smaller-block model on a scan over
-    8 m across; else None. ``up``: the file's axis that points up."""
-    extent = finite_extent(xyz, scale)
+    8 m across; else None. ``up``: the file's axis that points up. Extents leave out the 0.1 %
+    most outlying points (:func:`robust_extent`)."""
+    extent = robust_extent(xyz, scale)
     if extent is None:
         return None
     extent = np.abs(up_rotation(up)) @ extent  # across the floor, and high (an upper bound when tilted)
@@ -371,14 +391,22 @@ def camera_frame_hint(organised: tuple[int, int] | None, up: str) -> str | None:
 def check_area(xyz: np.ndarray, blocks: BlockConfig, metres: bool = False) -> None:
     """Refuse a scan whose tiling would need more than MAX_WINDOWS windows: a units mistake, or
     (``metres``: the file declares them, and --scale agrees) a site too large for one run."""
+    def windows(extent: np.ndarray) -> float:
+        return (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
+
     extent = xyz.max(axis=0).astype(np.float64) - xyz.min(axis=0)
-    windows = (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
-    if windows > MAX_WINDOWS and metres:
+    if windows(extent) <= MAX_WINDOWS:
+        return
+    core = robust_extent(xyz)
+    if core is not None and windows(core) <= MAX_WINDOWS:
+        raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m only because of a few far points: "
+                         f"without its 0.1 % most outlying ones it is {core[0]:,.0f} x {core[1]:,.0f} m; "
+                         "crop those points (strays or glitches), then segment it")
+    if metres:
         raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, more than one run tiles in "
                          f"{blocks.block_size} m blocks: split it into tiles of a few hundred metres")
-    if windows > MAX_WINDOWS:
-        raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
-                         f"{blocks.block_size} m blocks; check its units (millimetres: --scale 0.001, or scale=0.001 in the API)")
+    raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
+                     f"{blocks.block_size} m blocks; check its units (millimetres: --scale 0.001, or scale=0.001 in the API)")
 
 
 def _block_predictions(model: Model, sub: Scan, options: SegmentOptions, timings: dict[str, float],
