@@ -462,3 +462,23 @@ def test_up_turns_a_camera_frame_cloud_upright_and_outputs_keep_its_coordinates(
     assert hinted.exit_code == 0 and f"organised {width} x {height} cloud" in hinted.stderr and "--up -y" in hinted.stderr
     told = run("segment", tmp_path / "frame.npy", "-m", model, "-o", tmp_path / "frame2", "--up", "-y")
     assert told.exit_code == 0 and "organised" not in told.stderr
+
+
+def test_a_folder_where_the_summary_goes_is_refused_before_any_work(tmp_path, model):
+    for name in ("a", "b"):
+        scan_file(tmp_path / "in" / f"{name}.ply", seed=ord(name))
+    (tmp_path / "out" / "summary.json").mkdir(parents=True)
+    result = run("segment", tmp_path / "in", "-m", model, "-o", tmp_path / "out")
+    assert result.exit_code == 2 and "summary.json: is a folder" in result.stderr
+    assert not list((tmp_path / "out").glob("*.icm3d.*"))  # nothing segmented first, then refused
+
+
+def test_a_name_too_long_for_the_file_system_fails_that_file_on_every_run(tmp_path, model):
+    scan_file(tmp_path / "in" / "short.ply", seed=1)
+    scan_file(tmp_path / "in" / "short2.ply", seed=2)
+    (tmp_path / "in" / "short2.ply").rename(tmp_path / "in" / ("a" * 248 + ".ply"))  # its X.icm3d.ply cannot exist
+    for attempt in range(2):  # the rerun that resumes a batch, too: not an internal error
+        result = run("segment", tmp_path / "in", "-m", model, "-o", tmp_path / "out")
+        assert result.exit_code == 1 and "internal error" not in result.stderr, result.stderr
+        assert "1 of 2 files failed" in result.stderr
+    assert (tmp_path / "out" / "short.icm3d.ply").is_file()

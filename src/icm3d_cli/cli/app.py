@@ -94,6 +94,7 @@ def main() -> None:
     # glibc would hand each forward's multi-MB buffers back to the system and page-fault them in
     # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
     keep_freed_memory()
+    tolerant_stdout()
     click_error, help_error = _click_errors()
     try:
         code = app(standalone_mode=False)
@@ -108,6 +109,32 @@ def main() -> None:
         _exit(_usage_error(e))  # an option mistake: one line, as every other error
     else:
         _exit(code if isinstance(code, int) else 0)
+
+
+def tolerant_stdout() -> None:
+    """Results printed to a stdout whose encoding cannot hold every character (Windows writes a
+    redirected stdout in the locale's code page, cp1252: a Japanese file name in an ``info``
+    table) show it escaped instead of failing the command; a UTF-8 stdout is left as it is."""
+    encoding = (getattr(sys.stdout, "encoding", None) or "").lower().replace("-", "").replace("_", "")
+    if encoding != "utf8" and hasattr(sys.stdout, "reconfigure"):
+        try:
+            sys.stdout.reconfigure(errors="backslashreplace")
+        except (ValueError, OSError):  # a stream that cannot change (closed, or not a text file)
+            pass
+
+
+def _release_multiprocessing() -> None:
+    """Run multiprocessing's finalisers as an ordinary exit would: queues and locks of spawned
+    helpers give their semaphores back, so the resource tracker does not warn of them "leaked"
+    after ``os._exit``."""
+    if "multiprocessing" not in sys.modules:
+        return
+    try:
+        from multiprocessing import util
+
+        util._run_finalizers(0)  # those of exit priority 0 and up: what the exit handler runs first
+    except Exception:  # noqa: BLE001 (best effort; the exit goes on)
+        pass
 
 
 def _click_errors() -> tuple[type[Exception], type[Exception] | None]:
@@ -143,6 +170,7 @@ def _exit(code: object) -> None:
         print(code, file=sys.stderr)
         status = 1
     logging.shutdown()
+    _release_multiprocessing()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

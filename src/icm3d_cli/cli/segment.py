@@ -132,14 +132,14 @@ def _run(inputs, jobs, folder, options, batch, block_workers, device, precision)
     from icm3d_cli.pipeline import block_workers as helpers
 
     todo = [j.input for j in jobs if batch.overwrite or not j.done()]
-    count = helpers.auto_count(todo, batch.workers, device) if block_workers is None else block_workers
+    threads = settings.threads or INFERENCE_THREADS
+    count = helpers.auto_count(todo, batch.workers, device, threads) if block_workers is None else block_workers
     configure_torch(default=INFERENCE_THREADS)
     loaded = api.load_model(folder, device, precision)
     if options.score_threshold is not None and loaded.config.candidates == "votes":
         warn("--score-threshold has no effect: this model takes its candidates from votes, not cube scores")
     one_at_a_time = batch.workers == 1 or len(todo) < 2
-    workers = helpers.start_for_command(loaded, count if todo and one_at_a_time else 0,
-                                        settings.threads or INFERENCE_THREADS)
+    workers = helpers.start_for_command(loaded, count if todo and one_at_a_time else 0, threads)
     try:
         return api.segment_files(inputs, loaded, options, batch, RichReporter(), workers)
     finally:

@@ -59,5 +59,5 @@ def synth(
         if class_names:
             classes = out_dir / "classes.txt"
             text = "\n".join(class_names) + "\n"
-            if not classes.exists() or classes.read_text() != text:
+            if not classes.exists() or classes.read_text(encoding="utf-8") != text:
                 write_bytes_atomic(classes, text.encode(), overwrite=True)

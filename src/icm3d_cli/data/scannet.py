@@ -133,8 +133,8 @@ def load_original(scene_dir: Path, labels: dict[str, int], align: bool = True) -
         xyz = np.stack([vertex[c] for c in ("x", "y", "z")], axis=1).astype(np.float64)
         names = vertex.data.dtype.names
         rgb = _rgb(np.stack([vertex[c] for c in ("red", "green", "blue")], axis=1)) if "red" in names else None
-        segs = np.asarray(json.loads(segs_path.read_text())["segIndices"], dtype=np.int64)
-        groups = json.loads(agg_path.read_text())["segGroups"]
+        segs = np.asarray(json.loads(segs_path.read_text(encoding="utf-8"))["segIndices"], dtype=np.int64)
+        groups = json.loads(agg_path.read_text(encoding="utf-8"))["segGroups"]
     except (OSError, ValueError, KeyError) as e:
         raise InputError(f"cannot read ScanNet scene ({e})", scene_dir) from e
     if len(segs) != len(xyz):

@@ -52,6 +52,19 @@ def check_writable(path: str | os.PathLike[str], overwrite: bool) -> None:
         raise UsageError(f"cannot write here: {problem}", path)
 
 
+NAME_MAX = 255  # bytes in one file name on the common file systems (ext4, APFS, NTFS in UTF-16 units)
+
+
+def temporary_name(path: Path) -> str:
+    """``.{stem}.{8 hex}.tmp{suffix}`` beside ``path``; shortened to ``.icm3d.{8 hex}.tmp{suffix}``
+    where that would not fit a file name although ``path``'s own name does."""
+    token = secrets.token_hex(4)
+    name = f".{path.stem}.{token}.tmp{path.suffix}"
+    if len(name.encode("utf-8")) > NAME_MAX:
+        name = f".icm3d.{token}.tmp{path.suffix}"
+    return name
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary path (same folder and suffix as ``path``) to write to; on success it is
@@ -62,7 +75,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     path = Path(path)
     check_writable(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    tmp = path.with_name(temporary_name(path))
     try:
         yield tmp
         if not tmp.exists():

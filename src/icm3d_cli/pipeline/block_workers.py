@@ -36,6 +36,9 @@ if TYPE_CHECKING:
     from icm3d_cli.pipeline.windows import WindowArrays, WindowResult
 
 AUTO_MIN_BYTES = 1 << 20  # ``--block-workers`` by default only for files this large (about 45k points)
+# where helpers are spawned (macOS, Windows, more than one thread: see start_for_command) one
+# starts in 2-3 s, about what the example room's 2.4 MB take whole: only for files ten times that
+AUTO_MIN_BYTES_SPAWNED = 24 << 20
 BATCHES_PER_HELPER = 2  # handed out ahead, so a helper has the next batch when it finishes one
 MAX_AHEAD = 64  # batches the main process computes ahead of the one merging waits for
 HELPER_TIMEOUT = 120.0  # seconds to wait for a helper's batch (one takes well under a second) before doing it here
@@ -51,19 +54,26 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def auto_count(paths: list[os.PathLike[str]], file_workers: int = 1, device: str = "cpu") -> int:
+def auto_count(paths: list[os.PathLike[str]], file_workers: int = 1, device: str = "cpu", threads: int = 1) -> int:
     """The default number of block workers: 1 on a CPU with two or more cores when files are done
-    one at a time and one of ``paths`` holds at least AUTO_MIN_BYTES (a small scan is done before
-    a helper has started), else 0."""
+    one at a time and one of ``paths`` holds at least AUTO_MIN_BYTES, or AUTO_MIN_BYTES_SPAWNED
+    where the helper would be spawned (a small scan is done before a helper has started), else 0."""
     if file_workers > 1 or device.startswith("cuda") or usable_cores() < 2:
         return 0
+    least = AUTO_MIN_BYTES if start_method(threads) == "fork" else AUTO_MIN_BYTES_SPAWNED
     sizes = []
     for path in paths:
         try:
             sizes.append(os.path.getsize(path))
         except OSError:
             continue
-    return int(any(size >= AUTO_MIN_BYTES for size in sizes))
+    return int(any(size >= least for size in sizes))
+
+
+def start_method(threads: int) -> str:
+    """How the CLI starts block workers: forked on Linux with one torch thread (the parent's
+    loaded model, ready at once), else spawned (fork is unsafe there: macOS, torch's threads)."""
+    return "fork" if sys.platform.startswith("linux") and threads == 1 else "spawn"
 
 
 def start_for_command(model: Model, count: int, threads: int) -> BlockWorkers | None:
@@ -72,8 +82,7 @@ def start_for_command(model: Model, count: int, threads: int) -> BlockWorkers | 
     processed; see :class:`BlockWorkers`), else spawned."""
     if count < 1 or model.device.type != "cpu":
         return None
-    start = "fork" if sys.platform.startswith("linux") and threads == 1 else "spawn"
-    return BlockWorkers(model, count, threads, start)
+    return BlockWorkers(model, count, threads, start_method(threads))
 
 
 def _quiet(threads: int) -> None:

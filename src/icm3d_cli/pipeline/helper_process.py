@@ -4,8 +4,10 @@ does first: leave Ctrl-C to the main process and die with it.
 Ctrl-C in a terminal signals the whole process group. A helper that took it itself could die
 half-way through a file, or, if it survived while the main process exited, wait for work for
 ever, an orphan holding the terminal's pipes. So helpers ignore it; the main process decides
-(a batch finishes the files in progress, see :mod:`.segment_batch`), and on Linux the helper is
-killed as soon as the main process ends, however it ends (``PR_SET_PDEATHSIG``).
+(a batch finishes the files in progress, see :mod:`.segment_batch`), and the helper ends as soon
+as the main process does, however it ends: on Linux by ``PR_SET_PDEATHSIG``; elsewhere (macOS,
+Windows) a watcher thread waits on multiprocessing's sentinel of the parent, which fires when
+the parent is gone (a ``kill``, an IDE's stop button, a crash).
 
 A helper cannot ignore Ctrl-C before its first line runs: a spawned interpreter imports for a
 second or more first, and a Ctrl-C then would print its traceback or break the pool. So the
@@ -33,6 +35,7 @@ def starting_helpers() -> Iterator[None]:
     if not _CAN_BLOCK:
         yield
         return
+    _tracker_running()
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
@@ -40,10 +43,21 @@ def starting_helpers() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+def _tracker_running() -> None:
+    """Start multiprocessing's resource tracker now if it is not running: starting it (which
+    the first spawned queue or process does) unblocks SIGINT in the calling thread afterwards,
+    which would undo :func:`starting_helpers` for every helper started after it."""
+    try:
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+    except (ImportError, AttributeError, OSError):  # no tracker on this platform: nothing undoes the block
+        pass
+
+
 def follow_main_process() -> None:
-    """Ignore SIGINT (one pending since the start is discarded) and unblock it; on Linux, get
-    SIGKILL when the parent process dies (and exit at once if it already has). Call it first in a
-    helper's initializer."""
+    """Ignore SIGINT (one pending since the start is discarded) and unblock it; end when the
+    parent process does (and at once if it already has). Call it first in a helper's initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if _CAN_BLOCK:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
@@ -53,3 +67,24 @@ def follow_main_process() -> None:
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         if os.getppid() == 1:  # the parent died before that
             os._exit(1)
+    else:
+        exit_with_parent()
+
+
+def exit_with_parent() -> bool:
+    """Start a daemon thread that ends this process when its multiprocessing parent ends (its
+    sentinel becomes ready); False when this process has no such parent."""
+    import multiprocessing
+    import threading
+    from multiprocessing.connection import wait
+
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return False
+
+    def watch() -> None:
+        wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="icm3d-parent-watch", daemon=True).start()
+    return True

@@ -36,20 +36,21 @@ def shipped_model_names() -> list[str]:
 
 def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> Path:
     """A model folder: an existing path as given, else a name looked up in ``$ICM3D_MODELS``
-    (``:``-separated folders) and then in the shipped ``models/``. ``option``: the command's
+    (folders separated by ``os.pathsep``: ``:``, ``;`` on Windows) and then in the shipped ``models/``. ``option``: the command's
     option that names the model, for the message when it is missing."""
     text = str(name_or_path)
     direct = Path(text).expanduser()
     if direct.is_dir():
         return direct
     roots = [Path(p) for p in os.environ.get(MODELS_ENV, "").split(os.pathsep) if p] + [shipped_models_dir()]
-    if os.sep not in text:
+    path_like = "/" in text or os.sep in text  # a path, typed with either separator on Windows
+    if not path_like:
         for root in roots:
             if (root / text).is_dir():
                 return root / text
     known = sorted({p.name for r in roots if r.is_dir() for p in r.iterdir() if (p / "config.json").is_file()})
     hint = f"known models: {', '.join(known)}" if known else "no models are installed"
-    if os.sep in text or text.startswith("."):
+    if path_like or text.startswith("."):
         raise ModelError(f"model folder {text!r} is missing ({hint})")
     where = ", ".join(str(r / text) for r in roots)
     default = " (the default model is not installed yet)" if text == DEFAULT_MODEL else ""

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import sys
 import time
 import traceback
 from collections.abc import Sequence
@@ -27,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
-from icm3d_cli.io.atomic import check_out_dir
+from icm3d_cli.io.atomic import check_out_dir, check_writable
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
 
@@ -58,7 +60,10 @@ class Job:
         return [p for p in (self.ply, self.png, self.json) if p is not None]
 
     def done(self) -> bool:
-        return all(p.is_file() for p in self.outputs())
+        try:
+            return all(p.is_file() for p in self.outputs())
+        except OSError:  # a name the file system cannot hold (too long): not done; writing it says why
+            return False
 
 
 @dataclass(frozen=True)
@@ -188,12 +193,21 @@ def plan_jobs(inputs: Sequence[str | Path], out_dir: Path | None = None, recursi
     for i, (path, dest) in enumerate(targets):
         stem = output_stem(path)
         ply = dest / f"{stem}.ply"
-        if ply.resolve() in owners:
-            raise UsageError(f"{path} and {owners[ply.resolve()]} would both write {ply}; "
+        key = output_key(ply)
+        if key in owners:
+            raise UsageError(f"{path} and {owners[key]} would both write {ply}; "
                              "rename one or segment them into different -o folders")
-        owners[ply.resolve()] = path
+        owners[key] = path
         jobs.append(Job(i, path, ply, dest / f"{stem}.json", dest / f"{stem}.png" if preview else None))
     return jobs
+
+
+def output_key(path: Path) -> str:
+    """What makes two output paths one file: the resolved path, without case where the usual
+    file systems ignore it (macOS's APFS, Windows' NTFS: ``Scan.ply`` and ``scan.ply`` from two
+    folders would write one ``-o`` file)."""
+    key = os.path.normcase(str(path.resolve()))
+    return key.casefold() if sys.platform in ("darwin", "win32") else key
 
 
 def summary_path(inputs: Sequence[str | Path], jobs: Sequence[Job], out_dir: Path | None) -> Path | None:
@@ -343,6 +357,16 @@ def _worker_run(job: Job, options: SegmentOptions, batch: BatchOptions) -> FileR
     return segment_file(job, _WORKER["model"], options, batch, progress)
 
 
+def died_result(job: Job, error: BaseException, interrupted: bool) -> FileResult:
+    """The result of a file whose worker process died: failed, unless a Ctrl-C had stopped the
+    batch (Windows signals every process of the console, so it takes the workers down too): then
+    the file was not run, and a rerun does it."""
+    if interrupted:
+        return FileResult(job.input, job.ply, NOT_RUN)
+    return FileResult(job.input, job.ply, "failed", error=f"{job.input}: worker process died ({error})",
+                      exit_code=EXIT_SOME_FAILED)
+
+
 def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch: BatchOptions,
                   reporter: Reporter, results: dict[int, FileResult]) -> None:
     import multiprocessing as mp
@@ -373,12 +397,12 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
             try:
                 result = fut.result()
             except BrokenProcessPool as e:
-                result = FileResult(job.input, job.ply, "failed", error=f"{job.input}: worker process died ({e})",
-                                    exit_code=EXIT_SOME_FAILED)
+                result = died_result(job, e, interrupted)
             for message in result.warnings:
                 reporter.warning(message)
             results[job.index] = result
-            reporter.file_done(job, result)
+            if result.status != NOT_RUN:
+                reporter.file_done(job, result)
 
         try:
             while pending:
@@ -403,7 +427,7 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
             # Ctrl-C: start no more files but let the workers finish theirs (they ignore it);
             # a second Ctrl-C stops at once, and the workers die with this process
             # (helper_process), their unfinished outputs not written
-            running = sum(f.running() for f in pending)
+            running = min(sum(f.running() for f in pending), workers)  # the pool queues one ahead, "running" too
             if running:
                 reporter.warning(f"interrupted: finishing the {running} file(s) in progress "
                                  "(Ctrl-C again stops now); run the same command to do the rest")
@@ -449,6 +473,8 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
     reporter = reporter or Reporter()
     jobs = plan_jobs(inputs, batch.out_dir, batch.recursive, batch.preview)
     summary = summary_path(inputs, jobs, batch.out_dir)
+    if summary is not None:
+        check_writable(summary, overwrite=True)  # a folder in its way: said before any work, as for the outputs
     results: dict[int, FileResult] = {}
     todo = []
     own = None

@@ -311,7 +311,10 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     t_start = time.perf_counter() - state.seconds
     t_log, since_log = time.perf_counter(), 0
     sums: dict[str, float] = {}
-    batches = iter(loader)
+    from icm3d_cli.pipeline.helper_process import starting_helpers
+
+    with starting_helpers():  # the loader's worker processes start here, with Ctrl-C left to this one
+        batches = iter(loader)
     interrupted, failure = False, None
     try:
         if config.run.init_from and not resume:
@@ -393,6 +396,10 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
 
 
 def _worker_init(_: int) -> None:
+    """A DataLoader worker: Ctrl-C is the main process's (it saves ``last``), and the worker ends with it."""
+    from icm3d_cli.pipeline.helper_process import follow_main_process
+
+    follow_main_process()
     torch.set_num_threads(1)
 
 
