@@ -4,15 +4,17 @@
 
 Writes one cloud (``--points`` points: float32 xyz in a 10 m room, uint8 colours, float32
 intensity, int32 instance and semantic labels) with ``io.write_scan`` in each format (PLY binary
-and ASCII, PCD binary and ASCII, NPZ; LAS/LAZ through laspy, which ``write_scan`` does not
-write), reads it back with ``io.read_scan``, checks every value came back (LAS/LAZ: coordinates
-to their 0.1 mm grid), and prints the best of ``--repeat`` write and read times and the file
-size. Not a test: the figures depend on the host.
+and ASCII, PCD binary and ASCII, NPZ; LAS/LAZ through laspy and E57 through libE57Format, which
+``write_scan`` does not write), reads it back with ``io.read_scan``, checks every value came back
+(LAS/LAZ: coordinates to their 0.1 mm grid; E57 holds no labels: coordinates, colours and
+intensity), and prints the best of ``--repeat`` write and read times and the file size. Not a
+test: the figures depend on the host.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,7 +24,7 @@ import numpy as np
 from icm3d_cli.io import read_scan, write_scan
 from icm3d_cli.scan import Scan
 
-FORMATS = ("ply", "ply-ascii", "pcd", "pcd-ascii", "npz", "las", "laz")
+FORMATS = ("ply", "ply-ascii", "pcd", "pcd-ascii", "npz", "las", "laz", "e57")
 
 
 def make_cloud(n: int, seed: int = 0) -> Scan:
@@ -47,7 +49,20 @@ def write_las(path: Path, scan: Scan) -> None:
     las.write(str(path))
 
 
+def write_e57(path: Path, scan: Scan) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' E57 writer (libE57Format's nodes)
+    from tests.io.e57_files import write_e57 as write
+
+    fields = {f"cartesian{a}": ("double", scan.xyz[:, i]) for i, a in enumerate("XYZ")}
+    fields.update({f"color{c}": ("int", scan.rgb[:, i]) for i, c in enumerate(("Red", "Green", "Blue"))})
+    fields["intensity"] = ("single", scan.extra["intensity"])
+    write(path, [{"fields": fields, "colour_limits": (0, 255)}])
+
+
 def same(a: Scan, b: Scan, fmt: str) -> bool:
+    if fmt == "e57":
+        return bool(np.array_equal(b.xyz, a.xyz) and np.array_equal(b.rgb, a.rgb)
+                    and np.array_equal(b.extra["intensity"], a.extra["intensity"]))
     if fmt in ("las", "laz"):
         xyz_ok = np.abs(b.xyz - a.xyz).max() <= 0.5e-4 + 1e-6
         extra_ok = np.array_equal(b.extra["intensity_f"], a.extra["intensity"])
@@ -77,11 +92,13 @@ def main() -> None:
                 t0 = time.perf_counter()
                 if suffix in ("las", "laz"):
                     write_las(path, scan)
+                elif suffix == "e57":
+                    write_e57(path, scan)
                 else:
                     write_scan(path, scan, ascii=ascii)
                 writes.append(time.perf_counter() - t0)
                 t0 = time.perf_counter()
-                back = read_scan(path, fields="instance=instance,semantic=semantic")
+                back = read_scan(path, fields=None if suffix == "e57" else "instance=instance,semantic=semantic")
                 reads.append(time.perf_counter() - t0)
             size = path.stat().st_size / 1e6
             print(f"{fmt:<10} {min(writes):8.2f} {min(reads):8.2f} {size:7.1f}  {'yes' if same(scan, back, suffix) else 'NO'}")
