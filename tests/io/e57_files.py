@@ -15,6 +15,10 @@ def write_e57(path, scans: list[dict]) -> None:
 
     e57 = pye57.E57(str(path), mode="w")
     imf = e57.image_file
+    prefixes = {name.split(":")[0] for scan in scans for name in scan["fields"] if ":" in name}
+    for prefix in sorted(prefixes):  # an extension's fields need its namespace declared
+        uri = "http://www.libe57.org/E57_NOR_surface_normals.txt" if prefix == "nor" else f"http://example.org/{prefix}"
+        imf.extensionsAdd(prefix, uri)
     for i, scan in enumerate(scans):
         node = libe57.StructureNode(imf)
         node.set("guid", libe57.StringNode(imf, f"{{scan-{i}}}"))

@@ -174,3 +174,40 @@ def test_info_and_convert(tmp_path):
     back = read_scan(tmp_path / "site.ply")
     assert back.xyz.dtype == np.float64 and np.array_equal(back.xyz, xyz)
     assert np.array_equal(back.extra["intensity"], np.arange(5, dtype=np.float32))
+
+
+def test_chunks_read_every_point_once_in_order(tmp_path, monkeypatch):
+    import icm3d_cli.io.e57 as e57
+
+    rng = np.random.default_rng(7)
+    xyz = rng.random((1003, 3))
+    state = (rng.random(1003) < 0.1).astype(int)
+    write_e57(tmp_path / "k.e57", [{"fields": cartesian(xyz, cartesianInvalidState=("int", state),
+                                                        rowIndex=("int", np.arange(1003)))}])
+    monkeypatch.setattr(e57, "CHUNK", 7)  # many chunks, the last one short
+    scan = read_scan(tmp_path / "k.e57")
+    assert np.array_equal(scan.xyz, xyz[state == 0])
+    assert np.array_equal(scan.extra["rowIndex"], np.flatnonzero(state == 0))
+
+
+def test_normals_turn_with_the_pose_and_float_colours_keep_their_scale(tmp_path):
+    xyz = np.zeros((3, 3))
+    normals = np.eye(3)
+    turn = (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))  # 90 degrees about z
+    fields = cartesian(xyz, **{"nor:normalX": ("single", normals[:, 0]), "nor:normalY": ("single", normals[:, 1]),
+                               "nor:normalZ": ("single", normals[:, 2])})
+    fields.update({"colorRed": ("single", [0.0, 0.5, 1.0]), "colorGreen": ("single", [0.25, 0.25, 0.25]),
+                   "colorBlue": ("single", [1.0, 0.0, 0.75])})
+    write_e57(tmp_path / "n.e57", [{"fields": fields, "pose": (turn, (5.0, 0.0, 0.0))}])
+    scan = read_scan(tmp_path / "n.e57")
+    turned = np.c_[scan.extra["nx"], scan.extra["ny"], scan.extra["nz"]]
+    np.testing.assert_allclose(turned, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-6)  # no translation
+    np.testing.assert_allclose(scan.xyz, [[5, 0, 0]] * 3, atol=1e-12)
+    assert np.array_equal(scan.rgb, [[0, 64, 255], [128, 64, 0], [255, 64, 191]])  # 0-1 floats: times 255
+
+
+def test_a_file_without_scans_says_so(tmp_path):
+    import pye57
+
+    pye57.E57(str(tmp_path / "empty.e57"), mode="w").close()
+    assert "holds no scans" in read_error(tmp_path / "empty.e57")

@@ -146,3 +146,42 @@ def test_helpers_start_blocked_even_when_their_queue_starts_the_resource_tracker
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     assert done.stdout.strip() == "True", done.stderr
+
+
+MAIN_AS_PID_1 = r"""
+import multiprocessing as mp, os, queue as q
+
+def helper(out):
+    from icm3d_cli.pipeline.helper_process import follow_main_process
+    follow_main_process()  # in a container the main process may be pid 1: not a dead parent
+    out.put("alive")
+
+if __name__ == "__main__":
+    assert os.getpid() == 1
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    child = ctx.Process(target=helper, args=(out,))
+    child.start()
+    try:
+        print(out.get(timeout=20))
+    except q.Empty:
+        print("exited")
+    child.join()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux PID namespaces")
+def test_helpers_of_a_main_process_that_is_pid_1_stay(tmp_path):
+    import os
+    import shutil
+    import subprocess
+
+    script = tmp_path / "pid1.py"
+    script.write_text(MAIN_AS_PID_1)
+    unshare = shutil.which("unshare")
+    probe = subprocess.run([unshare, "-pf", "--mount-proc", "true"], capture_output=True) if unshare else None
+    if probe is None or probe.returncode != 0:
+        pytest.skip("cannot make a PID namespace here (needs unshare and the privilege)")
+    done = subprocess.run([unshare, "-pf", "--mount-proc", sys.executable, str(script)], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert done.stdout.strip() == "alive", done.stderr

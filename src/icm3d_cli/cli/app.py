@@ -132,7 +132,9 @@ def _release_multiprocessing() -> None:
     try:
         from multiprocessing import util
 
-        util._run_finalizers(0)  # those of exit priority 0 and up: what the exit handler runs first
+        # private, but unchanged since Python 2.6 (checked against 3.11's multiprocessing/util.py):
+        # the finalisers of exit priority 0 and up, what multiprocessing's exit handler runs first
+        util._run_finalizers(0)
     except Exception:  # noqa: BLE001 (best effort; the exit goes on)
         pass
 

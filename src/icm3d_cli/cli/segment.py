@@ -79,7 +79,7 @@ def segment(
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
-    block_workers: Annotated[int | None, typer.Option("--block-workers", help="Helper processes sharing each file's blocks with the main one; same outputs, less time on a multi-core CPU (default: 1 with 2+ cores for files of 1 MB or more, else 0; none while --workers > 1 runs several files at once).", show_default=False)] = None,
+    block_workers: Annotated[int | None, typer.Option("--block-workers", help="Helper processes sharing each file's blocks with the main one; same outputs, less time on a multi-core CPU (default: 1 with 2+ cores for files of 1 MB or more, 24 MB where the helper is spawned: macOS, Windows, --threads above 1; else 0; none while --workers > 1 runs several files at once).", show_default=False)] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu, cuda or cuda:N (default: the global --device).")] = None,
     precision: Annotated[str, typer.Option("--precision", help="fp32 or bf16.")] = "fp32",
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,

@@ -38,7 +38,8 @@ CARTESIAN = ("cartesianX", "cartesianY", "cartesianZ")
 SPHERICAL = ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
 INVALID = ("cartesianInvalidState", "sphericalInvalidState")
 COLOURS = ("colorRed", "colorGreen", "colorBlue")
-RENAMED = {"nor:normalX": "nx", "nor:normalY": "ny", "nor:normalZ": "nz"}
+NORMALS = ("nor:normalX", "nor:normalY", "nor:normalZ")  # the E57 normals extension's fields
+RENAMED = dict(zip(NORMALS, ("nx", "ny", "nz")))
 CHUNK = 1 << 20  # points per read: the float64 buffers of a chunk, not of a whole station
 INTEGER_TYPES = (np.uint8, np.int8, np.uint16, np.int16, np.uint32, np.int32, np.int64)
 
@@ -73,6 +74,8 @@ def read_e57(path: Path, fields: FieldMap | None = None) -> Scan:
         total = sum(n for _, _, n in read)
         log.warning("%s: %d of %d points have no valid position (the scanner's invalid state: no return "
                     "or no direction); left out", path, skipped, total)
+    if not read:
+        raise InputError("the E57 file holds no scans (no data3D entries)", path)
     if not sum(len(columns["x"]) for columns, _, _ in read):
         raise InputError("the E57 file holds no valid points", path)
     columns = _concatenate([columns for columns, _, _ in read], path)
@@ -125,7 +128,8 @@ def _read_station(libe57, image, station, index: int, path: Path) -> tuple[dict[
     # the outputs, filled chunk by chunk with the valid points (no list of chunks to join)
     xyz = np.empty((count, 3), np.float64)
     kept = [n for n in wanted if n not in coords and n != invalid]
-    convert = {n: _colour_converter(nodes[n], limits.get(n)) if n in COLOURS else _narrower(nodes[n]) for n in kept}
+    convert = {n: _colour_converter(libe57, nodes[n], limits.get(n)) if n in COLOURS else _narrower(libe57, nodes[n])
+               for n in kept}
     out_fields = {n: np.empty(count, convert[n](chunk[n][:0]).dtype) for n in kept}
     done = skipped = 0
     reader = points.reader(buffers)
@@ -143,6 +147,11 @@ def _read_station(libe57, image, station, index: int, path: Path) -> tuple[dict[
             skipped += got - k
     finally:
         reader.close()
+    normals = [n for n in NORMALS if n in out_fields]
+    if move is not None and len(normals) == 3:  # directions turn with the scan, without its translation
+        turned = np.stack([out_fields[n][:done] for n in NORMALS], axis=1) @ move[0].T
+        for i, n in enumerate(NORMALS):
+            out_fields[n][:done] = turned[:, i]
     out: dict[str, np.ndarray] = {"x": xyz[:done, 0], "y": xyz[:done, 1], "z": xyz[:done, 2]}
     colours = all(n in out_fields for n in COLOURS)
     for n in kept:
@@ -174,10 +183,10 @@ def _buffer_dtype(libe57, node) -> type:
     return np.longlong  # libE57Format's buffers take C long long on every platform
 
 
-def _narrower(node):
+def _narrower(libe57, node):
     """The conversion of a field's values as read to what is kept: integers in the smallest
     type their declared minimum and maximum fit, floats as they are."""
-    if not hasattr(node, "precision") and not hasattr(node, "scale"):  # an IntegerNode
+    if isinstance(node, libe57.IntegerNode):
         lo, hi = node.minimum(), node.maximum()
         dtype = next((d for d in INTEGER_TYPES if np.iinfo(d).min <= lo and hi <= np.iinfo(d).max), np.int64)
         return lambda values: values.astype(dtype)
@@ -231,9 +240,13 @@ def _colour_limits(station) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _colour_converter(node, limits: tuple[float, float] | None):
+def _colour_converter(libe57, node, limits: tuple[float, float] | None):
     """A colour channel's conversion to uint8, scaled from the scan's colour limits; without
-    them, from the field's declared range where that is wider than 0-255 (16-bit colours)."""
+    them, an integer field from its declared range where that is wider than 0-255 (16-bit
+    colours), a float field kept as it is (the colour rules of :mod:`.fields` then read 0-1 or
+    0-255 from its values)."""
+    if limits is None and not isinstance(node, libe57.IntegerNode):
+        return lambda values: values
     if limits is None:
         limits = (float(node.minimum()), float(node.maximum())) if node.maximum() > 255 else (0.0, 255.0)
     lo, hi = limits

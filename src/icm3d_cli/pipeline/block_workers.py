@@ -154,7 +154,7 @@ class BlockWorkers:
         else:
             init, args = _init, (str(model.folder), model.precision, threads)
         self._pool = ProcessPoolExecutor(count, mp_context=mp.get_context(start), initializer=init, initargs=args)
-        with starting_helpers():  # the pool starts its processes on these submissions
+        with starting_helpers(spawned=start == "spawn"):  # the pool starts its processes on these submissions
             self._started = [self._pool.submit(_ready) for _ in range(count)]
         self.broken: str | None = None  # why the helpers are no longer used, once they fail
 

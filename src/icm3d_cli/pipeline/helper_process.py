@@ -28,14 +28,16 @@ _CAN_BLOCK = hasattr(signal, "pthread_sigmask")
 
 
 @contextmanager
-def starting_helpers() -> Iterator[None]:
+def starting_helpers(spawned: bool = True) -> Iterator[None]:
     """Block SIGINT in this thread while the body starts helper processes, so that they start
     with it blocked; a Ctrl-C meanwhile reaches this process when the body ends (or at once, if
-    another of its threads takes it), never a helper that cannot ignore it yet."""
+    another of its threads takes it), never a helper that cannot ignore it yet. ``spawned``:
+    the helpers are spawned (their queues need multiprocessing's resource tracker), not forked."""
     if not _CAN_BLOCK:
         yield
         return
-    _tracker_running()
+    if spawned:
+        _tracker_running()
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
@@ -65,10 +67,20 @@ def follow_main_process() -> None:
         import ctypes
 
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:  # the parent died before that
+        if parent_gone():  # the parent died before that
             os._exit(1)
     else:
         exit_with_parent()
+
+
+def parent_gone() -> bool:
+    """Whether this multiprocessing child's parent has died (the child was re-parented): its
+    parent's pid is no longer ``os.getppid()``. Not "the parent is 1": in a container the main
+    process may be pid 1 itself."""
+    import multiprocessing
+
+    parent = multiprocessing.parent_process()
+    return parent is not None and os.getppid() != parent.pid
 
 
 def exit_with_parent() -> bool:

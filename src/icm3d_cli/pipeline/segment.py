@@ -255,15 +255,6 @@ def upright(xyz: np.ndarray, up: str) -> np.ndarray:
     return xyz @ up_rotation(up).astype(xyz.dtype).T
 
 
-def finite_extent(xyz: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
-    """Per-axis extent ``(3,)`` float64 of the finite rows of ``xyz`` times ``scale``; None if none is finite."""
-    mask = np.isfinite(xyz).all(axis=1)
-    if not mask.any():
-        return None
-    finite = xyz if mask.all() else xyz[mask]
-    return (finite.max(axis=0).astype(np.float64) - finite.min(axis=0)) * scale
-
-
 OUTLYING = 0.001  # the share of points at either end of each axis that the hints look past
 SAMPLE_ROWS = 1_000_000  # rows the hints' extent is taken over, evenly spaced through the scan
 

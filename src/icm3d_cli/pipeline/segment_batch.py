@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
-from icm3d_cli.io.atomic import check_out_dir, check_writable
+from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
 
@@ -207,7 +207,7 @@ def output_key(path: Path) -> str:
     file systems ignore it (macOS's APFS, Windows' NTFS: ``Scan.ply`` and ``scan.ply`` from two
     folders would write one ``-o`` file)."""
     key = os.path.normcase(str(path.resolve()))
-    return key.casefold() if sys.platform in ("darwin", "win32") else key
+    return key.lower() if sys.platform in ("darwin", "win32") else key  # as they compare names (not casefold's ß = ss)
 
 
 def summary_path(inputs: Sequence[str | Path], jobs: Sequence[Job], out_dir: Path | None) -> Path | None:
@@ -473,8 +473,8 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
     reporter = reporter or Reporter()
     jobs = plan_jobs(inputs, batch.out_dir, batch.recursive, batch.preview)
     summary = summary_path(inputs, jobs, batch.out_dir)
-    if summary is not None:
-        check_writable(summary, overwrite=True)  # a folder in its way: said before any work, as for the outputs
+    if summary is not None and summary.is_dir():  # said before any work, as for the outputs
+        raise UsageError("is a folder; name the file to write", summary)
     results: dict[int, FileResult] = {}
     todo = []
     own = None
