@@ -11,6 +11,8 @@ EXIT_SOME_FAILED = 1
 EXIT_USAGE = 2
 EXIT_BAD_INPUT = 3
 EXIT_BAD_MODEL = 4
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report a Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM
 
 
 class Icm3dError(Exception):
@@ -46,6 +48,22 @@ class OutputExistsError(Icm3dError):
     """An output file exists and ``--overwrite`` was not given (exit 2: the command line decides)."""
 
     exit_code = EXIT_USAGE
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a cluster's time limit, a container's stop) taken as a Ctrl-C that must
+    not wait: ``train`` saves ``last``, a batch stops without finishing its files; exit 143."""
+
+
+def terminate_on_sigterm() -> None:
+    """Make SIGTERM raise :class:`Terminated` in the main thread (the CLI's main process only: a
+    library leaves its caller's signals alone)."""
+    import signal
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 class ModelError(Icm3dError):

@@ -482,3 +482,33 @@ def test_a_name_too_long_for_the_file_system_fails_that_file_on_every_run(tmp_pa
         assert result.exit_code == 1 and "internal error" not in result.stderr, result.stderr
         assert "1 of 2 files failed" in result.stderr
     assert (tmp_path / "out" / "short.icm3d.ply").is_file()
+
+
+def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, model):
+    """SIGTERM (a scheduler's time limit, ``kill``) to the whole group: no waiting for the files in
+    progress (a SIGKILL follows), exit 143, the summary names what was not run, nothing half-written."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for i in range(4):
+        scan_file(tmp_path / "in" / f"t{i}.ply", seed=i)
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
+            "-o", str(out), "--workers", "2"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("*.icm3d.json")):
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)  # returns only once no process holds the pipes
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 143, err[-2000:]
+    assert "Traceback" not in err and "finishing" not in err and "terminated (SIGTERM)" in err, err[-2000:]
+    stopped = json.loads((out / "summary.json").read_text())
+    assert stopped["num_ok"] >= 1 and stopped["num_ok"] + stopped["num_not_run"] == 4
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left

@@ -235,6 +235,33 @@ def test_ctrl_c_saves_last_and_exits_130(tmp_path, monkeypatch):
     assert trainer["step"] == 2
 
 
+def test_sigterm_saves_last_and_exits_143_with_no_traceback(tmp_path):
+    """A cluster's time limit (or ``kill``) sends SIGTERM to every process of the job: the run
+    saves ``last`` as on Ctrl-C, its loader workers ignore the signal (were they to die first,
+    the loader would raise instead), and the exit code says SIGTERM."""
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "train", "-c", str(TINY), "-o", str(run),
+            "--steps", "2000", "--set", "validation.every=0", "--set", "run.workers=1", "--set", "run.log_every=1"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        metrics = run / "metrics.jsonl"
+        while time.monotonic() < deadline and not (metrics.exists() and metrics.read_text().count("\n") >= 2):
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGTERM)  # the whole group, workers included, as a scheduler does
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 143, err[-2000:]
+    assert "Traceback" not in err and "terminated: saved" in err and "error: terminated (SIGTERM)" in err, err[-2000:]
+    trainer = json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())
+    assert 2 <= trainer["step"] < 2000
+
+
 
 
 def test_ctrl_c_while_waiting_for_a_batch_shuts_the_loader_workers_down_first(tmp_path, monkeypatch):

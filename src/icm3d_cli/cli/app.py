@@ -14,6 +14,7 @@ import typer
 
 from icm3d_cli import __version__
 from icm3d_cli.allocator import keep_freed_memory
+from icm3d_cli.errors import terminate_on_sigterm
 from icm3d_cli.cli import console
 from icm3d_cli.cli.console import EXIT_CODES_HELP
 from icm3d_cli.cli.convert import convert
@@ -95,6 +96,7 @@ def main() -> None:
     # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
     keep_freed_memory()
     tolerant_stdout()
+    terminate_on_sigterm()  # kill / a cluster's time limit: train saves `last`, a batch stops cleanly
     click_error, help_error = _click_errors()
     try:
         code = app(standalone_mode=False)

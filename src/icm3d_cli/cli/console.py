@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import typer
 from rich.console import Console
 
-from icm3d_cli.errors import EXIT_SOME_FAILED, Icm3dError, NotBuiltError
+from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_SOME_FAILED, EXIT_TERMINATED, Icm3dError, NotBuiltError, Terminated
 
 EXIT_CODES_HELP = (
     "Exit codes: 0 success; 1 some inputs failed (the others were still written); "
@@ -112,15 +112,18 @@ def report_errors() -> Iterator[None]:
             stderr.print(traceback.format_exc(), markup=False)
         error_line(str(e))
         raise typer.Exit(e.exit_code) from None
+    except Terminated:
+        error_line("terminated (SIGTERM)")
+        raise typer.Exit(EXIT_TERMINATED) from None
     except KeyboardInterrupt:
         error_line("interrupted")
-        raise typer.Exit(130) from None
+        raise typer.Exit(EXIT_INTERRUPTED) from None
     except Exception as e:  # noqa: BLE001 - the last line of defence
         if settings.verbose:
             stderr.print(traceback.format_exc(), markup=False)
         if caused_by_interrupt(e):  # Ctrl-C inside a C extension's import comes out as its ImportError
             error_line("interrupted")
-            raise typer.Exit(130) from None
+            raise typer.Exit(EXIT_INTERRUPTED) from None
         error_line(f"internal error: {type(e).__name__}: {e} (rerun with --verbose for details)")
         raise typer.Exit(EXIT_SOME_FAILED) from None
 

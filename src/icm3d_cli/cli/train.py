@@ -30,8 +30,8 @@ def train(
     """Train an ICM-3D model on labelled scans.
 
     The resolved config is saved in the run and inside every model folder. Ctrl-C saves
-    checkpoints/last and exits with 130; --resume continues from it and ends where an
-    uninterrupted run would. Runs under torchrun for data-parallel training (rank 0 writes).
+    checkpoints/last and exits with 130 (SIGTERM, a cluster's time limit: the same, with 143);
+    --resume continues from it and ends where an uninterrupted run would. Runs under torchrun for data-parallel training (rank 0 writes).
     """
     with report_errors():
         import signal

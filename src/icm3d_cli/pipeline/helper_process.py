@@ -58,9 +58,12 @@ def _tracker_running() -> None:
 
 
 def follow_main_process() -> None:
-    """Ignore SIGINT (one pending since the start is discarded) and unblock it; end when the
-    parent process does (and at once if it already has). Call it first in a helper's initializer."""
+    """Ignore SIGINT (one pending since the start is discarded) and unblock it, ignore SIGTERM;
+    end when the parent process does (and at once if it already has). Call it first in a
+    helper's initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGTERM"):  # a cluster's time limit signals every process: the main one decides
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if _CAN_BLOCK:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if sys.platform.startswith("linux"):

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, UsageError
+from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, Terminated, UsageError
 from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
@@ -270,6 +270,17 @@ def _existing(job: Job) -> FileResult:
     return FileResult(job.input, job.ply, "skipped", points, instances)
 
 
+def _unreported(job: Job, overwrite: bool) -> FileResult:
+    """A job a stopped batch has no result for: ``ok`` when its outputs are there all the same (a
+    worker finished it while the batch stopped; without ``overwrite`` they did not exist when the
+    batch began, or it would have been skipped), else ``not run``."""
+    if not overwrite and job.done():
+        done = _existing(job)
+        if done.status == "skipped":
+            return replace(done, status="ok")
+    return FileResult(job.input, job.ply, NOT_RUN)
+
+
 def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOptions,
                  progress=None, workers: BlockWorkers | None = None) -> FileResult:
     """Read, segment and write one job (its blocks shared with ``workers``); errors become a
@@ -418,12 +429,16 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
                     reporter.blocks(by_index[index], d, total)
                 for fut in done:
                     collect(fut)
-        except KeyboardInterrupt:
-            interrupted = True  # handled below, once this exception and its traceback are gone
+        except KeyboardInterrupt as e:
+            interrupted = type(e)  # handled below, once this exception and its traceback are gone
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
-        if interrupted:
+        if interrupted is Terminated:  # SIGTERM: a deadline follows (a cluster's SIGKILL), stop now
+            pool.shutdown(wait=False, cancel_futures=True)
+            for fut in [f for f in pending if f.done() and not f.cancelled()]:
+                collect(fut)
+        elif interrupted:
             # Ctrl-C: start no more files but let the workers finish theirs (they ignore it);
             # a second Ctrl-C stops at once, and the workers die with this process
             # (helper_process), their unfinished outputs not written
@@ -441,7 +456,7 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
         # the pool's queues and ours released now (the process's exit skips their finalisers,
         # and the resource tracker would warn about their semaphores)
         del pool, events, pending
-        raise KeyboardInterrupt
+        raise interrupted()
 
 
 # --- the batch -------------------------------------------------------------------------------
@@ -503,7 +518,7 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
         if own is not None:
             own.close()
         reporter.close()
-        ordered = [results.get(j.index) or FileResult(j.input, j.ply, NOT_RUN) for j in jobs] if results else []
+        ordered = [results.get(j.index) or _unreported(j, batch.overwrite) for j in jobs]
         if summary is not None and ordered:
             try:
                 write_summary(summary, model, ordered)

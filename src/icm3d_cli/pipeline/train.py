@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from icm3d_cli.config import TrainConfig, to_toml
-from icm3d_cli.errors import Icm3dError, UsageError
+from icm3d_cli.errors import Icm3dError, Terminated, UsageError
 from icm3d_cli.pipeline.checkpoints import find_checkpoint, load_training_state, save_checkpoint
 
 if TYPE_CHECKING:
@@ -366,8 +367,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             run_validation()
             checkpoint(last_dir)
             plot_curves(metrics_path, run_dir / "curves.png")
-    except KeyboardInterrupt:
-        interrupted = True  # re-raised below, once the loader is gone
+    except KeyboardInterrupt as e:
+        interrupted = type(e)  # re-raised below (Ctrl-C or SIGTERM's Terminated), once the loader is gone
     except Icm3dError as e:  # a bad scan, say: re-raised below, once the loader is gone
         failure = e.with_traceback(None)  # its traceback (unneeded: one line is shown) holds the loader
     except BaseException:
@@ -382,8 +383,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     if interrupted:
         if dist.main:
             checkpoint(last_dir)
-            log(f"interrupted: saved {last_dir} at step {state.step}")
-        raise KeyboardInterrupt
+            log(f"{'terminated' if interrupted is Terminated else 'interrupted'}: saved {last_dir} at step {state.step}")
+        raise interrupted()
     if dist.world > 1:
         mine = _param_checksum(network).cpu()
         sums_all = [torch.zeros_like(mine) for _ in range(dist.world)]
@@ -396,11 +397,28 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
 
 
 def _worker_init(_: int) -> None:
-    """A DataLoader worker: Ctrl-C is the main process's (it saves ``last``), and the worker ends with it."""
+    """A DataLoader worker: Ctrl-C and SIGTERM are the main process's (it saves ``last``), and the
+    worker ends with it. Its exit skips the interpreter's teardown: a worker told to stop while a
+    batch it made waits unread in its queue (after a Ctrl-C) otherwise aborts in torch's C++
+    teardown ("terminate called without an active exception"), and the main process reports it."""
+    import atexit
+    import threading
+
     from icm3d_cli.pipeline.helper_process import follow_main_process
 
     follow_main_process()
+    atexit.register(os._exit, 0)  # registered last, so run first: once the loader's loop has returned
+    threading.excepthook = lambda args: _quiet_when_main_leaves(args.exc_type, args.exc_value, args.exc_traceback)
+    sys.excepthook = _quiet_when_main_leaves  # multiprocessing's fd server thread reports through this one
     torch.set_num_threads(1)
+
+
+def _quiet_when_main_leaves(exc_type, value, tb) -> None:
+    """A worker's threads are multiprocessing's (the queue feeder, the server that hands tensors'
+    file descriptors over): a connection the main process dropped by stopping (Ctrl-C, SIGTERM)
+    in the middle of a hand-over is no error to print; anything else is."""
+    if not issubclass(exc_type, (ConnectionError, EOFError)):
+        sys.__excepthook__(exc_type, value, tb)
 
 
 def _targets_to(t, device: torch.device):
