@@ -300,20 +300,14 @@ def test_an_export_run_from_another_folder_never_replaces_the_segmented_scan(tmp
     assert run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", "exported").exit_code == 0
 
 
-def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
-    """Ctrl-C signals the whole process group: the file workers ignore it and finish the files
-    they hold, the command exits 130 without warnings, no worker outlives it (an orphan would
-    keep the pipes open), and running the command again does the rest."""
+def stop_batch_after_a_file(args: list[str], out: Path, sig: int) -> tuple[int, str]:
+    """Run ``args`` in a session of its own, send ``sig`` to its whole process group (as a terminal's
+    Ctrl-C or a scheduler does) once a first file's JSON is in ``out``; ``(returncode, stderr)``,
+    once no process holds its pipes any more."""
     import signal
     import subprocess
-    import sys
     import time
 
-    for i in range(8):
-        scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
-    out = tmp_path / "out"
-    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
-            "-o", str(out), "--workers", "2"]
     # a test run started in the background by a non-interactive shell (`cmd &`) has SIGINT
     # ignored, and the command would inherit that: give it the default disposition a terminal has
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -322,12 +316,29 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not list(out.glob("*.icm3d.json")):
             time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)  # returns only once no process holds the pipes
+        os.killpg(proc.pid, sig)
+        _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, err[-2000:]
+    return proc.returncode, err
+
+
+def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no_process(tmp_path, model):
+    """Ctrl-C signals the whole process group: the file workers ignore it and finish the files
+    they hold, the command exits 130 without warnings, no worker outlives it (an orphan would
+    keep the pipes open), and running the command again does the rest."""
+    import signal
+    import subprocess
+    import sys
+
+    for i in range(8):
+        scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
+            "-o", str(out), "--workers", "2"]
+    returncode, err = stop_batch_after_a_file(args, out, signal.SIGINT)
+    assert returncode == 130, err[-2000:]
     assert "Traceback" not in err and "leaked" not in err, err[-2000:]
     done = sorted(p.name for p in out.glob("*.icm3d.ply"))
     assert 1 <= len(done) < 8, done
@@ -488,26 +499,15 @@ def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, 
     """SIGTERM (a scheduler's time limit, ``kill``) to the whole group: no waiting for the files in
     progress (a SIGKILL follows), exit 143, the summary names what was not run, nothing half-written."""
     import signal
-    import subprocess
     import sys
-    import time
 
     for i in range(4):
         scan_file(tmp_path / "in" / f"t{i}.ply", seed=i)
     out = tmp_path / "out"
     args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
             "-o", str(out), "--workers", "2"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not list(out.glob("*.icm3d.json")):
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)  # returns only once no process holds the pipes
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 143, err[-2000:]
+    returncode, err = stop_batch_after_a_file(args, out, signal.SIGTERM)
+    assert returncode == 143, err[-2000:]
     assert "Traceback" not in err and "finishing" not in err and "terminated (SIGTERM)" in err, err[-2000:]
     stopped = json.loads((out / "summary.json").read_text())
     assert stopped["num_ok"] >= 1 and stopped["num_ok"] + stopped["num_not_run"] == 4
