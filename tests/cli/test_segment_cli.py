@@ -300,6 +300,18 @@ def test_an_export_run_from_another_folder_never_replaces_the_segmented_scan(tmp
     assert run("export", "../labelled/room.icm3d.ply", "--to", "npz", "-o", "exported").exit_code == 0
 
 
+def parallel_batch(tmp_path: Path, model: Path, files: int) -> tuple[list[str], Path]:
+    """``files`` small scans in ``tmp_path/in``, and the command (a real process) that segments
+    them two at a time into the returned output folder."""
+    import sys
+
+    for i in range(files):
+        scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
+    out = tmp_path / "out"
+    return [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
+            "-o", str(out), "--workers", "2"], out
+
+
 def stop_batch_after_a_file(args: list[str], out: Path, sig: int) -> tuple[int, str]:
     """Run ``args`` in a session of its own, send ``sig`` to its whole process group (as a terminal's
     Ctrl-C or a scheduler does) once a first file's JSON is in ``out``; ``(returncode, stderr)``,
@@ -330,13 +342,8 @@ def test_ctrl_c_in_a_parallel_batch_finishes_the_files_in_progress_and_leaves_no
     keep the pipes open), and running the command again does the rest."""
     import signal
     import subprocess
-    import sys
 
-    for i in range(8):
-        scan_file(tmp_path / "in" / f"c{i}.ply", seed=i)
-    out = tmp_path / "out"
-    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
-            "-o", str(out), "--workers", "2"]
+    args, out = parallel_batch(tmp_path, model, 8)
     returncode, err = stop_batch_after_a_file(args, out, signal.SIGINT)
     assert returncode == 130, err[-2000:]
     assert "Traceback" not in err and "leaked" not in err, err[-2000:]
@@ -499,13 +506,8 @@ def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, 
     """SIGTERM (a scheduler's time limit, ``kill``) to the whole group: no waiting for the files in
     progress (a SIGKILL follows), exit 143, the summary names what was not run, nothing half-written."""
     import signal
-    import sys
 
-    for i in range(4):
-        scan_file(tmp_path / "in" / f"t{i}.ply", seed=i)
-    out = tmp_path / "out"
-    args = [sys.executable, "-m", "icm3d_cli", "--threads", "1", "segment", str(tmp_path / "in"), "-m", str(model),
-            "-o", str(out), "--workers", "2"]
+    args, out = parallel_batch(tmp_path, model, 4)
     returncode, err = stop_batch_after_a_file(args, out, signal.SIGTERM)
     assert returncode == 143, err[-2000:]
     assert "Traceback" not in err and "finishing" not in err and "terminated (SIGTERM)" in err, err[-2000:]
