@@ -6,6 +6,9 @@ a bug and shows a traceback only with ``--verbose``.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 EXIT_OK = 0
 EXIT_SOME_FAILED = 1
 EXIT_USAGE = 2
@@ -56,14 +59,42 @@ class Terminated(KeyboardInterrupt):
 
 
 def terminate_on_sigterm() -> None:
-    """Make SIGTERM raise :class:`Terminated` in the main thread (the CLI's main process only: a
-    library leaves its caller's signals alone)."""
+    """Make the first SIGTERM raise :class:`Terminated` in the main thread, and ignore those that
+    follow (a scheduler and a launcher such as torchrun each send one: the second must not break
+    the saving the first started). The CLI's main process only: a library leaves its caller's
+    signals alone."""
     import signal
 
     def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise Terminated()
 
     signal.signal(signal.SIGTERM, handler)
+
+
+@contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM off while the body runs (an optimiser step: stopped half-way, the
+    weights saved as ``last`` would be neither step's), then hand the first that came to its
+    handler. Only signals with a Python handler are held (SIGTERM's default kills at once, as
+    before); in a thread other than the main one the body just runs."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    held = {s: h for s in (signal.SIGINT, signal.SIGTERM) if callable(h := signal.getsignal(s))}
+    for s in held:
+        signal.signal(s, lambda signum, frame: came.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in held.items():
+            signal.signal(s, h)
+    if came:
+        held[came[0]](came[0], None)  # raises: KeyboardInterrupt, or Terminated
 
 
 class ModelError(Icm3dError):

@@ -47,3 +47,41 @@ def test_caused_by_interrupt_follows_causes_and_contexts_and_stops_on_cycles():
     a, b = ValueError("a"), ValueError("b")
     a.__context__, b.__context__ = b, a
     assert not caused_by_interrupt(a)
+
+
+def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
+    import os
+    import signal
+
+    from icm3d_cli.errors import Terminated, interrupts_deferred, terminate_on_sigterm
+
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        terminate_on_sigterm()
+        ran = []
+        with pytest.raises(Terminated):
+            with interrupts_deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                ran.append("the whole step")  # not cut short
+        assert ran == ["the whole step"]
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN  # a second SIGTERM cannot break the save
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                ran.append("again")
+        assert ran[-1] == "again"
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def test_a_sigterm_inside_an_import_is_reported_as_sigterm():
+    from icm3d_cli.cli.console import report_errors
+    from icm3d_cli.errors import EXIT_TERMINATED, Terminated
+
+    with pytest.raises(typer.Exit) as info:
+        with report_errors():
+            try:
+                raise Terminated()
+            except Terminated as e:
+                raise ImportError("initialization failed") from e
+    assert info.value.exit_code == EXIT_TERMINATED

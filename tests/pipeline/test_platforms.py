@@ -93,3 +93,39 @@ def test_the_fast_exit_gives_spawned_helpers_semaphores_back():
     done = subprocess.run([sys.executable, "-c", EXIT_WITH_QUEUES], capture_output=True, text=True, timeout=60,
                           env={"PYTHONPATH": ":".join(sys.path)})
     assert done.returncode == 0 and "leaked semaphore" not in done.stderr, done.stderr
+
+
+def test_outputs_of_a_stopped_batch_count_only_when_written_since_it_began(tmp_path):
+    import json
+    import os
+    import time
+
+    from icm3d_cli.pipeline.segment_batch import _unreported
+
+    job = Job(0, tmp_path / "s.ply", tmp_path / "s.icm3d.ply", tmp_path / "s.icm3d.json", None)
+    assert _unreported(job, time.time()).status == NOT_RUN  # nothing there
+    job.ply.write_bytes(b"ply")
+    job.json.write_text(json.dumps({"num_points": 7, "num_instances": 2, "input_name": "s.ply"}))
+    began = time.time() + 10  # the outputs are older than the batch: a previous run's
+    assert _unreported(job, began).status == NOT_RUN
+    for p in job.outputs():
+        os.utime(p, (began + 1, began + 1))
+    fresh = _unreported(job, began)
+    assert fresh.status == "ok" and fresh.points == 7 and fresh.instances == 2
+    job.ply.unlink()  # half of them: not done
+    assert _unreported(job, began).status == NOT_RUN
+
+
+def test_leftover_temporaries_are_those_of_the_target(tmp_path):
+    from icm3d_cli.io.atomic import leftover_temporaries
+
+    target = tmp_path / "a.icm3d.ply"
+    mine = tmp_path / temporary_name(target)
+    mine.write_text("")
+    (tmp_path / temporary_name(tmp_path / "b.icm3d.ply")).write_text("")
+    (tmp_path / temporary_name(tmp_path / "a.icm3d.json")).write_text("")
+    assert leftover_temporaries(target) == [mine]
+    long_target = tmp_path / ("d" * 240 + ".icm3d.ply")
+    short = tmp_path / temporary_name(long_target)
+    short.write_text("")
+    assert short.name.startswith(".icm3d.") and leftover_temporaries(long_target) == [short]

@@ -14,7 +14,7 @@ import typer
 
 from icm3d_cli import __version__
 from icm3d_cli.allocator import keep_freed_memory
-from icm3d_cli.errors import terminate_on_sigterm
+from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, terminate_on_sigterm
 from icm3d_cli.cli import console
 from icm3d_cli.cli.console import EXIT_CODES_HELP
 from icm3d_cli.cli.convert import convert
@@ -96,14 +96,20 @@ def main() -> None:
     # again on the next block (a quarter of the network's time; see icm3d_cli/allocator.py)
     keep_freed_memory()
     tolerant_stdout()
-    terminate_on_sigterm()  # kill / a cluster's time limit: train saves `last`, a batch stops cleanly
     click_error, help_error = _click_errors()
     try:
+        terminate_on_sigterm()  # kill / a cluster's time limit: train saves `last`, a batch stops cleanly
         code = app(standalone_mode=False)
     except SystemExit as e:
         _exit(e.code)
-    except typer.Abort:
-        _exit(130)
+    except Terminated:  # before the command's own error handling took over
+        console.error_line("terminated (SIGTERM)")
+        _exit(EXIT_TERMINATED)
+    except typer.Abort as e:  # click's word for an interrupt while it parses
+        if isinstance(e.__cause__ or e.__context__, Terminated):
+            console.error_line("terminated (SIGTERM)")
+            _exit(EXIT_TERMINATED)
+        _exit(EXIT_INTERRUPTED)
     except click_error as e:
         if help_error is not None and isinstance(e, help_error):  # `icm3d` alone: the help, as before
             e.show()

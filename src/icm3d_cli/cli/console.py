@@ -21,7 +21,7 @@ from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_SOME_FAILED, EXIT_TERMINATED
 
 EXIT_CODES_HELP = (
     "Exit codes: 0 success; 1 some inputs failed (the others were still written); "
-    "2 usage error; 3 unreadable or invalid input; 4 incompatible model."
+    "2 usage error; 3 unreadable or invalid input; 4 incompatible model; 130 Ctrl-C; 143 SIGTERM."
 )
 DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
 
@@ -121,23 +121,26 @@ def report_errors() -> Iterator[None]:
     except Exception as e:  # noqa: BLE001 - the last line of defence
         if settings.verbose:
             stderr.print(traceback.format_exc(), markup=False)
-        if caused_by_interrupt(e):  # Ctrl-C inside a C extension's import comes out as its ImportError
-            error_line("interrupted")
-            raise typer.Exit(EXIT_INTERRUPTED) from None
+        cause = caused_by_interrupt(e)  # Ctrl-C inside a C extension's import comes out as its ImportError
+        if cause is not None:
+            terminated = isinstance(cause, Terminated)
+            error_line("terminated (SIGTERM)" if terminated else "interrupted")
+            raise typer.Exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED) from None
         error_line(f"internal error: {type(e).__name__}: {e} (rerun with --verbose for details)")
         raise typer.Exit(EXIT_SOME_FAILED) from None
 
 
-def caused_by_interrupt(error: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is in ``error``'s chain of causes and contexts."""
+def caused_by_interrupt(error: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (or SIGTERM's :class:`Terminated`) in ``error``'s chain of causes
+    and contexts, if there is one."""
     seen: set[int] = set()
     cause: BaseException | None = error
     while cause is not None and id(cause) not in seen:
         if isinstance(cause, KeyboardInterrupt):
-            return True
+            return cause
         seen.add(id(cause))
         cause = cause.__cause__ or cause.__context__
-    return False
+    return None
 
 
 def not_built(command: str, issue: str) -> None:

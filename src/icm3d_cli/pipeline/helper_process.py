@@ -57,12 +57,14 @@ def _tracker_running() -> None:
         pass
 
 
-def follow_main_process() -> None:
-    """Ignore SIGINT (one pending since the start is discarded) and unblock it, ignore SIGTERM;
-    end when the parent process does (and at once if it already has). Call it first in a
-    helper's initializer."""
+def follow_main_process(ignore_sigterm: bool = False) -> None:
+    """Ignore SIGINT (one pending since the start is discarded) and unblock it, and with
+    ``ignore_sigterm`` SIGTERM too; end when the parent process does (and at once if it already
+    has). Call it first in a helper's initializer. SIGTERM is ignored only where the main process
+    must outlive its helpers' death to save its work (train's loader workers: torch raises in the
+    main process the moment one dies); elsewhere ``Process.terminate`` must still stop a helper."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if hasattr(signal, "SIGTERM"):  # a cluster's time limit signals every process: the main one decides
+    if ignore_sigterm and hasattr(signal, "SIGTERM"):  # a cluster's time limit signals every process
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if _CAN_BLOCK:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})

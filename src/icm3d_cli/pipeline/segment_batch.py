@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, Terminated, UsageError
-from icm3d_cli.io.atomic import check_out_dir
+from icm3d_cli.io.atomic import check_out_dir, leftover_temporaries
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
 
@@ -270,13 +270,17 @@ def _existing(job: Job) -> FileResult:
     return FileResult(job.input, job.ply, "skipped", points, instances)
 
 
-def _unreported(job: Job, overwrite: bool) -> FileResult:
-    """A job a stopped batch has no result for: ``ok`` when its outputs are there all the same (a
-    worker finished it while the batch stopped; without ``overwrite`` they did not exist when the
-    batch began, or it would have been skipped), else ``not run``."""
-    if not overwrite and job.done():
-        done = _existing(job)
-        if done.status == "skipped":
+def _unreported(job: Job, began: float) -> FileResult:
+    """A job a stopped batch has no result for: ``ok`` when all its outputs are there all the same
+    and were written since the batch ``began`` (a worker finished it while the batch stopped;
+    older outputs are a previous run's), else ``not run``."""
+    if job.done():
+        try:
+            fresh = all(p.stat().st_mtime >= began for p in job.outputs())
+        except OSError:
+            fresh = False
+        done = _existing(job) if fresh else None
+        if done is not None and done.status == "skipped":
             return replace(done, status="ok")
     return FileResult(job.input, job.ply, NOT_RUN)
 
@@ -368,6 +372,16 @@ def _worker_run(job: Job, options: SegmentOptions, batch: BatchOptions) -> FileR
     return segment_file(job, _WORKER["model"], options, batch, progress)
 
 
+def _stop_now(ctx) -> None:
+    """Kill this process's pool workers and wait for them (a stop that must not wait: nothing
+    they hold is finished or written afterwards)."""
+    children = ctx.active_children()
+    for child in children:
+        child.kill()
+    for child in children:
+        child.join(timeout=5)
+
+
 def died_result(job: Job, error: BaseException, interrupted: bool) -> FileResult:
     """The result of a file whose worker process died: failed, unless a Ctrl-C had stopped the
     batch (Windows signals every process of the console, so it takes the workers down too): then
@@ -398,9 +412,6 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
                              initargs=(str(model.folder), str(model.device), model.precision, threads, events)) as pool:
         pending = {}
-        with starting_helpers():  # the pool starts its processes on these submissions
-            for job in jobs:
-                pending[pool.submit(_worker_run, job, options, batch)] = job
         started: set[int] = set()
 
         def collect(fut) -> None:
@@ -416,6 +427,9 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
                 reporter.file_done(job, result)
 
         try:
+            with starting_helpers():  # the pool starts its processes on these submissions
+                for job in jobs:
+                    pending[pool.submit(_worker_run, job, options, batch)] = job
             while pending:
                 done, _ = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
                 while True:
@@ -436,8 +450,13 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
             raise
         if interrupted is Terminated:  # SIGTERM: a deadline follows (a cluster's SIGKILL), stop now
             pool.shutdown(wait=False, cancel_futures=True)
+            _stop_now(ctx)
             for fut in [f for f in pending if f.done() and not f.cancelled()]:
                 collect(fut)
+            for job in [pending[f] for f in pending if not (f.done() and not f.cancelled())]:
+                for path in job.outputs():  # what the workers stopped mid-write left
+                    for tmp in leftover_temporaries(path):
+                        tmp.unlink(missing_ok=True)
         elif interrupted:
             # Ctrl-C: start no more files but let the workers finish theirs (they ignore it);
             # a second Ctrl-C stops at once, and the workers die with this process
@@ -485,6 +504,7 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
     """Segment every input (files, folders, globs); see the module docstring. Files done one
     at a time share their blocks with ``workers`` (the caller's, started early and closed by it),
     else with ``batch.block_workers`` helpers started here (on the CPU only)."""
+    began = time.time()  # outputs written since then are this run's (_unreported)
     reporter = reporter or Reporter()
     jobs = plan_jobs(inputs, batch.out_dir, batch.recursive, batch.preview)
     summary = summary_path(inputs, jobs, batch.out_dir)
@@ -518,7 +538,7 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
         if own is not None:
             own.close()
         reporter.close()
-        ordered = [results.get(j.index) or _unreported(j, batch.overwrite) for j in jobs]
+        ordered = [results.get(j.index) or _unreported(j, began) for j in jobs]
         if summary is not None and ordered:
             try:
                 write_summary(summary, model, ordered)

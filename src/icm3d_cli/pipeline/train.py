@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from icm3d_cli.config import TrainConfig, to_toml
-from icm3d_cli.errors import Icm3dError, Terminated, UsageError
+from icm3d_cli.errors import Icm3dError, Terminated, UsageError, interrupts_deferred
 from icm3d_cli.pipeline.checkpoints import find_checkpoint, load_training_state, save_checkpoint
 
 if TYPE_CHECKING:
@@ -341,8 +341,9 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
             losses["total"].backward()
             if o.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(network.parameters(), o.grad_clip)
-            optimizer.step()
-            state.step = step + 1
+            with interrupts_deferred():  # a step is taken whole or not at all, with its count
+                optimizer.step()
+                state.step = step + 1
             state.seconds = time.perf_counter() - t_start
             since_log += 1
             for k, v in losses.items():
@@ -406,7 +407,7 @@ def _worker_init(_: int) -> None:
 
     from icm3d_cli.pipeline.helper_process import follow_main_process
 
-    follow_main_process()
+    follow_main_process(ignore_sigterm=True)
     atexit.register(os._exit, 0)  # registered last, so run first: once the loader's loop has returned
     threading.excepthook = lambda args: _quiet_when_main_leaves(args.exc_type, args.exc_value, args.exc_traceback)
     sys.excepthook = _quiet_when_main_leaves  # multiprocessing's fd server thread reports through this one
