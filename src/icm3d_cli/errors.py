@@ -67,9 +67,19 @@ def terminate_on_sigterm() -> None:
 
     def handler(signum, frame):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        _SIGTERM_SEEN.append(signum)
         raise Terminated()
 
     signal.signal(signal.SIGTERM, handler)
+
+
+_SIGTERM_SEEN: list[int] = []
+
+
+def sigterm_seen() -> bool:
+    """Whether :func:`terminate_on_sigterm`'s handler has run (typer turns any interrupt while it
+    parses into exit 130: the caller tells SIGTERM's 143 by this)."""
+    return bool(_SIGTERM_SEEN)
 
 
 @contextmanager
@@ -85,16 +95,34 @@ def interrupts_deferred() -> Iterator[None]:
         yield
         return
     came: list[int] = []
-    held = {s: h for s in (signal.SIGINT, signal.SIGTERM) if callable(h := signal.getsignal(s))}
-    for s in held:
-        signal.signal(s, lambda signum, frame: came.append(signum))
+    kinds = {signal.SIGINT, signal.SIGTERM}
+    with _blocked(kinds):  # the handlers swapped as one: a signal in between finds one or the other
+        held = {s: h for s in kinds if callable(h := signal.getsignal(s))}
+        for s in held:
+            signal.signal(s, lambda signum, frame: came.append(signum))
     try:
         yield
     finally:
-        for s, h in held.items():
-            signal.signal(s, h)
+        with _blocked(kinds):
+            for s, h in held.items():
+                signal.signal(s, h)
     if came:
         held[came[0]](came[0], None)  # raises: KeyboardInterrupt, or Terminated
+
+
+@contextmanager
+def _blocked(kinds: set) -> Iterator[None]:
+    """These signals held pending while the body runs (where the platform has signal masks)."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, kinds)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 class ModelError(Icm3dError):

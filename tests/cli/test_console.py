@@ -72,6 +72,9 @@ def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
         assert ran[-1] == "again"
     finally:
         signal.signal(signal.SIGTERM, before)
+        from icm3d_cli.errors import _SIGTERM_SEEN
+
+        _SIGTERM_SEEN.clear()  # this process has not been terminated, for the tests that follow
 
 
 def test_a_sigterm_inside_an_import_is_reported_as_sigterm():
@@ -85,3 +88,27 @@ def test_a_sigterm_inside_an_import_is_reported_as_sigterm():
             except Terminated as e:
                 raise ImportError("initialization failed") from e
     assert info.value.exit_code == EXIT_TERMINATED
+
+
+def test_a_sigterm_while_typer_parses_exits_143(monkeypatch):
+    """typer turns any interrupt during its parsing into exit 130; the CLI tells SIGTERM's apart."""
+    import signal
+
+    from icm3d_cli.cli import app as app_module
+    from icm3d_cli.errors import _SIGTERM_SEEN
+
+    _SIGTERM_SEEN.clear()
+    codes = []
+    monkeypatch.setattr(app_module, "_exit", codes.append)
+    monkeypatch.setattr(app_module, "app", lambda standalone_mode: 130)  # what typer returns then
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(app_module.sys, "argv", ["icm3d", "info"])
+    try:
+        app_module.main()
+        assert codes == [130]  # a Ctrl-C
+        monkeypatch.setattr("icm3d_cli.errors._SIGTERM_SEEN", [signal.SIGTERM])
+        app_module.main()
+        assert codes == [130, 143]
+    finally:
+        signal.signal(signal.SIGTERM, before)
+        _SIGTERM_SEEN.clear()

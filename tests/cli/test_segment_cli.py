@@ -504,7 +504,8 @@ def test_a_name_too_long_for_the_file_system_fails_that_file_on_every_run(tmp_pa
 
 def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, model):
     """SIGTERM (a scheduler's time limit, ``kill``) to the whole group: no waiting for the files in
-    progress (a SIGKILL follows), exit 143, the summary names what was not run, nothing half-written."""
+    progress (a SIGKILL follows), exit 143, the summary names what was not run, no output half-written
+    (a file cut short may leave its hidden temporary)."""
     import signal
 
     args, out = parallel_batch(tmp_path, model, 4)
@@ -513,4 +514,8 @@ def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, 
     assert "Traceback" not in err and "finishing" not in err and "terminated (SIGTERM)" in err, err[-2000:]
     stopped = json.loads((out / "summary.json").read_text())
     assert stopped["num_ok"] >= 1 and stopped["num_ok"] + stopped["num_not_run"] == 4
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+    for row in stopped["files"]:  # what is listed ok is whole; a file cut short left no output of its name
+        name = Path(row["output"]).name
+        assert (out / name).is_file() == (row["status"] == "ok"), row
+        if row["status"] == "ok":
+            assert read_scan(out / name).num_points > 0

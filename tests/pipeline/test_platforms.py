@@ -114,18 +114,3 @@ def test_outputs_of_a_stopped_batch_count_only_when_written_since_it_began(tmp_p
     assert fresh.status == "ok" and fresh.points == 7 and fresh.instances == 2
     job.ply.unlink()  # half of them: not done
     assert _unreported(job, began).status == NOT_RUN
-
-
-def test_leftover_temporaries_are_those_of_the_target(tmp_path):
-    from icm3d_cli.io.atomic import leftover_temporaries
-
-    target = tmp_path / "a.icm3d.ply"
-    mine = tmp_path / temporary_name(target)
-    mine.write_text("")
-    (tmp_path / temporary_name(tmp_path / "b.icm3d.ply")).write_text("")
-    (tmp_path / temporary_name(tmp_path / "a.icm3d.json")).write_text("")
-    assert leftover_temporaries(target) == [mine]
-    long_target = tmp_path / ("d" * 240 + ".icm3d.ply")
-    short = tmp_path / temporary_name(long_target)
-    short.write_text("")
-    assert short.name.startswith(".icm3d.") and leftover_temporaries(long_target) == [short]

@@ -14,7 +14,7 @@ import typer
 
 from icm3d_cli import __version__
 from icm3d_cli.allocator import keep_freed_memory
-from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, terminate_on_sigterm
+from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_seen, terminate_on_sigterm
 from icm3d_cli.cli import console
 from icm3d_cli.cli.console import EXIT_CODES_HELP
 from icm3d_cli.cli.convert import convert
@@ -99,24 +99,21 @@ def main() -> None:
     click_error, help_error = _click_errors()
     try:
         terminate_on_sigterm()  # kill / a cluster's time limit: train saves `last`, a batch stops cleanly
-        code = app(standalone_mode=False)
+        result = app(standalone_mode=False)
+        code = result if isinstance(result, int) else 0
     except SystemExit as e:
-        _exit(e.code)
-    except Terminated:  # before the command's own error handling took over
-        console.error_line("terminated (SIGTERM)")
-        _exit(EXIT_TERMINATED)
-    except typer.Abort as e:  # click's word for an interrupt while it parses
-        if isinstance(e.__cause__ or e.__context__, Terminated):
-            console.error_line("terminated (SIGTERM)")
-            _exit(EXIT_TERMINATED)
-        _exit(EXIT_INTERRUPTED)
+        code = e.code
+    except (Terminated, typer.Abort):  # an interrupt before the command's own handling, or while click parses
+        code = EXIT_INTERRUPTED
     except click_error as e:
         if help_error is not None and isinstance(e, help_error):  # `icm3d` alone: the help, as before
             e.show()
             _exit(e.exit_code)
         _exit(_usage_error(e))  # an option mistake: one line, as every other error
-    else:
-        _exit(code if isinstance(code, int) else 0)
+    if code == EXIT_INTERRUPTED and sigterm_seen():  # typer exits 130 for any interrupt while it parses
+        console.error_line("terminated (SIGTERM)")
+        code = EXIT_TERMINATED
+    _exit(code)
 
 
 def tolerant_stdout() -> None:

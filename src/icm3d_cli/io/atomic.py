@@ -65,15 +65,6 @@ def temporary_name(path: Path) -> str:
     return name
 
 
-def leftover_temporaries(path: Path) -> list[Path]:
-    """The temporary files a writer of ``path`` killed mid-write left beside it (see
-    :func:`temporary_name`)."""
-    path = Path(path)
-    if len(f".{path.stem}.{'0' * 8}.tmp{path.suffix}".encode("utf-8")) > NAME_MAX:  # the shortened name
-        return sorted(path.parent.glob(f".icm3d.*.tmp{path.suffix}"))
-    return sorted(path.parent.glob(f".{path.stem}.*.tmp{path.suffix}"))
-
-
 @contextmanager
 def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary path (same folder and suffix as ``path``) to write to; on success it is

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from icm3d_cli.errors import EXIT_SOME_FAILED, EXIT_USAGE, Icm3dError, InputError, Terminated, UsageError
-from icm3d_cli.io.atomic import check_out_dir, leftover_temporaries
+from icm3d_cli.io.atomic import check_out_dir
 from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan, upright
 
@@ -372,14 +372,15 @@ def _worker_run(job: Job, options: SegmentOptions, batch: BatchOptions) -> FileR
     return segment_file(job, _WORKER["model"], options, batch, progress)
 
 
-def _stop_now(ctx) -> None:
-    """Kill this process's pool workers and wait for them (a stop that must not wait: nothing
-    they hold is finished or written afterwards)."""
-    children = ctx.active_children()
-    for child in children:
-        child.kill()
-    for child in children:
-        child.join(timeout=5)
+def _stop_now(workers: list) -> None:
+    """Kill a pool's worker processes and wait for them, 5 s at most in all (a stop that must not
+    wait: nothing they hold is finished or written afterwards; a file they were writing leaves
+    only its hidden temporary, ``.X.icm3d.<hex>.tmp.ply``, never taken as an input)."""
+    for worker in workers:
+        worker.kill()
+    deadline = time.monotonic() + 5.0
+    for worker in workers:
+        worker.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
 def died_result(job: Job, error: BaseException, interrupted: bool) -> FileResult:
@@ -449,14 +450,11 @@ def _run_parallel(jobs: list[Job], model: Model, options: SegmentOptions, batch:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         if interrupted is Terminated:  # SIGTERM: a deadline follows (a cluster's SIGKILL), stop now
+            workers_now = list((getattr(pool, "_processes", None) or {}).values())  # gone after shutdown
             pool.shutdown(wait=False, cancel_futures=True)
-            _stop_now(ctx)
+            _stop_now(workers_now)
             for fut in [f for f in pending if f.done() and not f.cancelled()]:
                 collect(fut)
-            for job in [pending[f] for f in pending if not (f.done() and not f.cancelled())]:
-                for path in job.outputs():  # what the workers stopped mid-write left
-                    for tmp in leftover_temporaries(path):
-                        tmp.unlink(missing_ok=True)
         elif interrupted:
             # Ctrl-C: start no more files but let the workers finish theirs (they ignore it);
             # a second Ctrl-C stops at once, and the workers die with this process
