@@ -53,7 +53,8 @@ def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
     import os
     import signal
 
-    from icm3d_cli.errors import Terminated, interrupts_deferred, terminate_on_sigterm
+    from icm3d_cli.errors import Terminated
+    from icm3d_cli.signals import interrupts_deferred, terminate_on_sigterm
 
     before = signal.getsignal(signal.SIGTERM)
     try:
@@ -72,7 +73,7 @@ def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
         assert ran[-1] == "again"
     finally:
         signal.signal(signal.SIGTERM, before)
-        from icm3d_cli.errors import _SIGTERM_SEEN
+        from icm3d_cli.signals import _SIGTERM_SEEN
 
         _SIGTERM_SEEN.clear()  # this process has not been terminated, for the tests that follow
 
@@ -95,7 +96,7 @@ def test_a_sigterm_while_typer_parses_exits_143(monkeypatch):
     import signal
 
     from icm3d_cli.cli import app as app_module
-    from icm3d_cli.errors import _SIGTERM_SEEN
+    from icm3d_cli.signals import _SIGTERM_SEEN
 
     _SIGTERM_SEEN.clear()
     codes = []
@@ -106,7 +107,7 @@ def test_a_sigterm_while_typer_parses_exits_143(monkeypatch):
     try:
         app_module.main()
         assert codes == [130]  # a Ctrl-C
-        monkeypatch.setattr("icm3d_cli.errors._SIGTERM_SEEN", [signal.SIGTERM])
+        monkeypatch.setattr("icm3d_cli.signals._SIGTERM_SEEN", [signal.SIGTERM])
         app_module.main()
         assert codes == [130, 143]
     finally:

@@ -14,7 +14,8 @@ import typer
 
 from icm3d_cli import __version__
 from icm3d_cli.allocator import keep_freed_memory
-from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_seen, terminate_on_sigterm
+from icm3d_cli.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
+from icm3d_cli.signals import sigterm_seen, terminate_on_sigterm
 from icm3d_cli.cli import console
 from icm3d_cli.cli.console import EXIT_CODES_HELP
 from icm3d_cli.cli.convert import convert

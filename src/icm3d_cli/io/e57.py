@@ -38,6 +38,7 @@ CARTESIAN = ("cartesianX", "cartesianY", "cartesianZ")
 SPHERICAL = ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
 INVALID = ("cartesianInvalidState", "sphericalInvalidState")
 COLOURS = ("colorRed", "colorGreen", "colorBlue")
+COLOUR_NAMES = dict(zip(COLOURS, ("red", "green", "blue")))  # as scan_from_columns takes them
 NORMALS = ("nor:normalX", "nor:normalY", "nor:normalZ")  # the E57 normals extension's fields
 RENAMED = dict(zip(NORMALS, ("nx", "ny", "nz")))
 CHUNK = 1 << 20  # points per read: the float64 buffers of a chunk, not of a whole station
@@ -147,8 +148,7 @@ def _read_station(libe57, image, station, index: int, path: Path) -> tuple[dict[
             skipped += got - k
     finally:
         reader.close()
-    normals = [n for n in NORMALS if n in out_fields]
-    if move is not None and len(normals) == 3:  # directions turn with the scan, without its translation
+    if move is not None and all(n in out_fields for n in NORMALS):  # directions turn, without the translation
         turned = np.stack([out_fields[n][:done] for n in NORMALS], axis=1) @ move[0].T
         for i, n in enumerate(NORMALS):
             out_fields[n][:done] = turned[:, i]
@@ -156,7 +156,7 @@ def _read_station(libe57, image, station, index: int, path: Path) -> tuple[dict[
     colours = all(n in out_fields for n in COLOURS)
     for n in kept:
         if n in COLOURS and colours:
-            out[dict(zip(COLOURS, ("red", "green", "blue")))[n]] = out_fields[n][:done]
+            out[COLOUR_NAMES[n]] = out_fields[n][:done]
         else:
             out[RENAMED.get(n, n.replace(":", "_"))] = out_fields[n][:done]
     return out, skipped, count
@@ -274,6 +274,5 @@ def _concatenate(scans: list[dict[str, np.ndarray]], path: Path) -> dict[str, np
         out[name] = np.concatenate([s[name].astype(dtype, copy=False) if name in s
                                     else np.zeros(len(s["x"]), dtype) for s in scans])
     sizes = [len(s["x"]) for s in scans]
-    index_type = np.uint8 if len(scans) <= 256 else np.uint16 if len(scans) <= 65536 else np.uint32
-    out["scan_index"] = np.repeat(np.arange(len(scans), dtype=index_type), sizes)
+    out["scan_index"] = np.repeat(np.arange(len(scans), dtype=np.min_scalar_type(len(scans) - 1)), sizes)
     return out

@@ -33,16 +33,12 @@ def starting_helpers(spawned: bool = True) -> Iterator[None]:
     with it blocked; a Ctrl-C meanwhile reaches this process when the body ends (or at once, if
     another of its threads takes it), never a helper that cannot ignore it yet. ``spawned``:
     the helpers are spawned (their queues need multiprocessing's resource tracker), not forked."""
-    if not _CAN_BLOCK:
-        yield
-        return
-    if spawned:
+    from icm3d_cli.signals import signals_blocked
+
+    if spawned and _CAN_BLOCK:
         _tracker_running()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
+    with signals_blocked({signal.SIGINT}):
         yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _tracker_running() -> None:

@@ -28,7 +28,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from icm3d_cli.config import TrainConfig, to_toml
-from icm3d_cli.errors import Icm3dError, Terminated, UsageError, interrupts_deferred
+from icm3d_cli.errors import Icm3dError, Terminated, UsageError
+from icm3d_cli.signals import interrupts_deferred
 from icm3d_cli.pipeline.checkpoints import find_checkpoint, load_training_state, save_checkpoint
 
 if TYPE_CHECKING:
