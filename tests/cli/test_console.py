@@ -57,6 +57,7 @@ def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
     from icm3d_cli.signals import interrupts_deferred, terminate_on_sigterm
 
     before = signal.getsignal(signal.SIGTERM)
+    before_int = signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job inherits SIGINT ignored
     try:
         terminate_on_sigterm()
         ran = []
@@ -73,6 +74,7 @@ def test_sigterm_is_one_shot_and_deferred_around_a_critical_step():
         assert ran[-1] == "again"
     finally:
         signal.signal(signal.SIGTERM, before)
+        signal.signal(signal.SIGINT, before_int)
         from icm3d_cli.signals import _SIGTERM_SEEN
 
         _SIGTERM_SEEN.clear()  # this process has not been terminated, for the tests that follow
