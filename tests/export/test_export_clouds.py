@@ -22,25 +22,6 @@ def run(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
-@pytest.fixture
-def labelled(tmp_path) -> tuple[Path, Scan, Segmentation]:
-    """``room.icm3d.ply`` as segment writes it (float64 xyz, colours, an extra field) with its
-    JSON summary: instances 1 (chair, 2 pieces of class), 2 (desk), 3 (ceiling), and unlabelled points."""
-    rng = np.random.default_rng(0)
-    n = 600
-    xyz = rng.random((n, 3)) * [4.0, 3.0, 2.5] + [1000.0, 2000.0, 0.0]
-    instance = np.repeat(np.array([0, 1, 2, 3], np.int32), n // 4)
-    semantic = np.select([instance == 1, instance == 2, instance == 3], [CHAIR, DESK, CEILING], -1).astype(np.int32)
-    semantic[150:155] = DESK  # a few stray votes: the instance's class is still its majority
-    score = np.select([instance == 1, instance == 2, instance == 3], [0.9, 0.7, 0.5], 0.0).astype(np.float32)
-    scan = Scan(xyz=xyz, rgb=rng.integers(0, 256, (n, 3), dtype=np.uint8), extra={"intensity": rng.random(n).astype(np.float32)})
-    seg = Segmentation(instance, semantic, score)
-    path = tmp_path / "room.icm3d.ply"
-    write_scan(path, scan, seg)
-    (tmp_path / "room.icm3d.json").write_text(json.dumps({"classes": list(INDOOR_CLASSES)}))
-    return path, scan, seg
-
-
 def test_instances_one_ply_each_and_an_index(labelled, tmp_path):
     from plyfile import PlyData
 
@@ -323,7 +304,7 @@ def test_pcd_is_made_for_pcl_float32_coordinates_and_a_uint32_instance_label(tmp
     room = Scan(xyz=np.round(rng.random((n, 3)) * [6.0, 5.0, 3.0], 3), extra={"label": own_label})
     write_scan(tmp_path / "room.icm3d.ply", room, seg)
     result = run("export", tmp_path / "room.icm3d.ply", "--to", "pcd", "-o", tmp_path / "o")
-    assert result.exit_code == 0 and "double precision" not in result.stderr
+    assert result.exit_code == 0 and "as doubles" not in result.stderr
     header = (tmp_path / "o" / "room.pcd").read_bytes()[:400].decode("ascii", "replace").splitlines()
     fields = next(h.split()[1:] for h in header if h.startswith("FIELDS"))
     types = next(h.split()[1:] for h in header if h.startswith("TYPE"))
@@ -338,7 +319,7 @@ def test_pcd_is_made_for_pcl_float32_coordinates_and_a_uint32_instance_label(tmp
     site = Scan(xyz=rng.random((n, 3)) * 10 + [512345.678, 5412349.886, 300.0])  # UTM: float32 is 0.5 m apart
     write_scan(tmp_path / "site.icm3d.ply", site, seg)
     result = run("export", tmp_path / "site.icm3d.ply", "--to", "pcd", "-o", tmp_path / "o")
-    assert result.exit_code == 0 and "need double precision" in result.stderr
+    assert result.exit_code == 0 and "written as doubles" in result.stderr
     back = o3d.t.io.read_point_cloud(str(tmp_path / "o" / "site.pcd"))
     assert np.array_equal(back.point.positions.numpy(), site.xyz)
 

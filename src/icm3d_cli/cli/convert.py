@@ -34,6 +34,8 @@ def convert(
 
         if scale is not None and not (math.isfinite(scale) and scale > 0):
             raise UsageError(f"--scale {scale}: must be a positive number")
+        if target.is_dir():
+            raise UsageError(f"{target} is a folder: give the output file's name (e.g. {target / source.stem}.ply)")
         writable_format(target)  # both before a long read of a large source
         check_writable(target, overwrite)
         scan = read_scan(source, fmt=fmt, fields=fields)

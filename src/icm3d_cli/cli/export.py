@@ -46,7 +46,7 @@ def _export_clouds(inputs: list[str], to: str, out_dir: Path | None, overwrite: 
 
 
 def export(
-    inputs: Annotated[list[str] | None, typer.Argument(help="Labelled clouds (segment's X.icm3d.ply, or any file with instance labels), or folders of them.", show_default=False)] = None,
+    inputs: Annotated[list[str] | None, typer.Argument(help="Labelled clouds (segment's X.icm3d.ply, or any file with instance labels), or folders of segment's outputs (their *.icm3d.ply files).", show_default=False)] = None,
     to: Annotated[str, typer.Option("--to", help="instances, scannet, s3dis, las, laz, pcd, npz, csv, colored-ply; with --model: onnx or torchscript.")] = "",
     out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder for clouds (default: beside each input); the output file for --model.")] = None,
     model: Annotated[str | None, typer.Option("--model", "-m", help="Export this model's network instead of clouds.")] = None,

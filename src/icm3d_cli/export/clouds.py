@@ -21,10 +21,11 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
   ``--label-map``); as in S3DIS, where loaders rebuild a room from its annotations, every point
   lies in one: the points of no instance in one file per predicted class after the instances
   (all unassigned wall points in one ``wall_<k>.txt``), those of no class too as ``clutter``;
-  no file holds a single point (:func:`without_single_points`).
+  no file holds a single point (:func:`without_single_points`); ``<class>`` has no ``_`` (the
+  loaders split on it: :func:`s3dis_names`).
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb; 6 for a cloud without colours, 8 with
-  ``nir``); ``laz``: the same as ``X.laz``, compressed. A scan segmented from a LAS/LAZ file that is
-  still there keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
+  ``nir``); ``laz``: the same as ``X.laz``, compressed. A labelled LAS/LAZ file, or a scan
+  segmented from a LAS/LAZ file that is still there, keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
   keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
   the cloud's extent. Classification from
   the semantic class: ``--label-map`` (name or index -> code), else the documented default
@@ -44,7 +45,11 @@ itself exports to ``X.icm3d.las``; :meth:`Labelled.target`).
   int32 ``instance`` alone reaches it as nothing; a ``label`` of the cloud's own is kept as
   ``input_label``), and coordinates are float32 unless that would move a point by more than
   0.1 mm (PCL and Open3D's legacy reader read double coordinates as zeros; warned).
-- ``csv``: a header line and one comma-separated row per point, every field.
+- ``csv``: a header line and one comma-separated row per point, every field (text and names
+  quoted where RFC 4180 wants it).
+
+An export rerun with ``--overwrite`` removes the files of the earlier one in its folders that it
+does not write again (:func:`remove_stale`).
 - ``colored-ply``: a PLY whose colours show the instances (``--color-by semantic`` for classes),
   the input colours kept as ``input_red/green/blue``.
 
@@ -163,8 +168,11 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     if scan.instance is None:
         raise InputError("has no instance labels (an 'instance' field; name another with --fields instance=NAME)", path)
     semantic = scan.semantic if scan.semantic is not None else np.full(scan.num_points, -1, np.int32)
+    # segment's score belongs to its own `instance` field: labels read from another (--fields
+    # instance=gt_instance: the ground truth beside the predictions) are unscored
+    predicted = scan.field_sources.get("instance", "instance") == "instance"
     score = scan.extra.get("score")
-    scored = score is not None and score.ndim == 1
+    scored = predicted and score is not None and score.ndim == 1
     score = score.astype(np.float32) if scored else np.zeros(scan.num_points, np.float32)
     names = classes
     doc: dict = {}
@@ -192,7 +200,7 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
         names = [f"class_{k}" for k in range(top + 1)]
     protected = source_files(path, doc.get("input"), doc.get("input_path"))
     return Labelled(scan, scan.instance, semantic, score, names, base_name(path), protected, names_known=known,
-                    scored=scored, summary_scores=summary_scores(doc))
+                    scored=scored, summary_scores=summary_scores(doc) if predicted else {})
 
 
 def summary_scores(doc: Mapping) -> dict[int, tuple[float, int]]:
@@ -319,6 +327,10 @@ def scannet_ids(class_names: Sequence[str], label_map: Mapping[str, str] | None,
 
 
 def s3dis_names(class_names: Sequence[str], label_map: Mapping[str, str] | None) -> dict[int, str]:
+    """Class index -> the class part of its annotation files' names: ``label_map``'s, else the
+    class's own S3DIS name (or the synthetic classes' S3DIS mapping), else its own name. S3DIS
+    loaders read a file's class up to the first ``_`` of its name, so runs of anything but
+    letters, digits and ``-`` become one ``-`` (``shower curtain`` -> ``shower-curtain``)."""
     from icm3d_cli.data.classes import INDOOR_TO_S3DIS, S3DIS_CLASSES
 
     out: dict[int, str] = {}
@@ -326,7 +338,7 @@ def s3dis_names(class_names: Sequence[str], label_map: Mapping[str, str] | None)
         value = _lookup(label_map, k, name) if label_map is not None else None
         if value is None:
             value = name if name in S3DIS_CLASSES else (INDOOR_TO_S3DIS.get(name) or name)
-        out[k] = re.sub(r"[^A-Za-z0-9_-]+", "_", value)
+        out[k] = re.sub(r"[^\w-]+|_+", "-", value).strip("-") or f"class{k}"
     return out
 
 
@@ -336,8 +348,13 @@ def las_codes(class_names: Sequence[str], label_map: Mapping[str, str] | None) -
     for k, name in enumerate(class_names):
         value = _lookup(label_map, k, name) if label_map is not None else None
         codes[k] = _int(value, f"label map value for {name!r}") if value is not None else LAS_USER_BASE + k
-    if codes.min() < 0 or codes.max() > 255:
-        raise UsageError("LAS classification codes must lie in 0..255 (more than 191 classes need --label-map)")
+    bad = sorted({int(c) for c in codes if not 0 <= c <= 255})
+    if bad and label_map is not None and any(_lookup(label_map, k, n) is not None and not 0 <= codes[k] <= 255
+                                             for k, n in enumerate(class_names)):
+        raise UsageError(f"--label-map gives LAS classification codes outside 0..255: {', '.join(map(str, bad))}")
+    if bad:
+        raise UsageError(f"LAS classification codes must lie in 0..255, and the {len(class_names)} classes' default "
+                         f"codes (64 + class index) reach {max(bad)}: give them codes with --label-map")
     return codes.astype(np.uint8)
 
 
@@ -385,7 +402,20 @@ def write_instances(cloud: Labelled, out: Path, overwrite: bool) -> Path:
                      "score": _rounded(cloud.instance_score(k, mask)), "num_points": int(mask.sum())})
     doc = {"input": str(cloud.scan.source), "num_points": cloud.scan.num_points, "classes": cloud.class_names, "instances": rows}
     write_bytes_atomic(index_path, (json.dumps(doc, indent=2) + "\n").encode(), overwrite=True)
+    remove_stale(folder, re.compile(r"\d+\.ply"), {row["file"] for row in rows})
     return index_path
+
+
+def remove_stale(folder: Path, names: re.Pattern, written: set[str]) -> None:
+    """Delete the files of ``folder`` whose names ``names`` matches and that this export did not
+    write: an earlier export's (an ``--overwrite`` of a cloud with fewer instances), which a
+    reader of the folder would take for part of this one (S3DIS loaders rebuild a room from every
+    file in its Annotations)."""
+    if not folder.is_dir():
+        return
+    for path in folder.iterdir():
+        if path.name not in written and names.fullmatch(path.name) and path.is_file():
+            path.unlink()
 
 
 def _rounded(score: float | None) -> float | None:
@@ -413,6 +443,8 @@ def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mappin
         score = cloud.instance_score(inst, mask)  # unscored labels (ground truth): all equally sure
         lines.append(f"{mask_name} {ids[cls]} {1.0 if score is None else score:.6f}")
     write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
+    remove_stale(out / "pred_mask", re.compile(re.escape(name) + r"_\d+\.txt"),
+                 {line.split()[0].removeprefix("pred_mask/") for line in lines})
     if left_out:
         detail = ", ".join(f"{what} {n}" for what, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
         log.warning("%s: %d of %d instances left out, their class is none of ScanNet's 18 benchmark classes (%s); "
@@ -429,11 +461,19 @@ def _xyz_rgb_text(scan: Scan, mask: np.ndarray) -> bytes:
 
 
 def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[str, str] | None) -> Path:
+    from icm3d_cli.data.classes import S3DIS_CLASSES
+
     names = s3dis_names(cloud.class_names, label_map)
     room = out / cloud.name
     main = room / f"{cloud.name}.txt"
     cloud.check_target(main, overwrite)
+    annotations = room / "Annotations"
+    listed = re.compile(r"[^.].*\.txt")  # the files S3DIS loaders read there: every *.txt
+    if not overwrite and annotations.is_dir() and any(listed.fullmatch(p.name) for p in annotations.iterdir()):
+        raise UsageError(f"{annotations} holds annotations already (use --overwrite to replace them)")
     counter: dict[str, int] = {}
+    written: set[str] = set()
+    foreign: set[str] = set()
     finite = cloud.scan.finite_mask()
     if not finite.all():
         log.warning("%s: the S3DIS export leaves out the %d points with non-finite coordinates",
@@ -444,9 +484,17 @@ def write_s3dis(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[
     parts += [(int(cls), rest & (cloud.semantic == cls)) for cls in np.unique(cloud.semantic[rest])]
     for cls, mask in without_single_points(parts):
         name = names.get(cls, "clutter") if cls >= 0 else "clutter"
+        if name not in S3DIS_CLASSES:
+            foreign.add(name)
         counter[name] = counter.get(name, 0) + 1
-        write_bytes_atomic(room / "Annotations" / f"{name}_{counter[name]}.txt", _xyz_rgb_text(cloud.scan, mask), overwrite=True)
+        written.add(f"{name}_{counter[name]}.txt")
+        write_bytes_atomic(annotations / f"{name}_{counter[name]}.txt", _xyz_rgb_text(cloud.scan, mask), overwrite=True)
     write_bytes_atomic(main, _xyz_rgb_text(cloud.scan, finite), overwrite=True)
+    remove_stale(annotations, listed, written)
+    if foreign:
+        log.warning("%s: annotations of %s, which %s none of S3DIS's 13 classes: S3DIS loaders read such files as "
+                    "clutter or refuse them (map them with --label-map)", cloud.scan.source or cloud.name,
+                    ", ".join(sorted(foreign)), "is" if len(foreign) == 1 else "are")
     return main
 
 
@@ -487,6 +535,7 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
         raise InputError(f"{int((~finite).sum())} points have non-finite coordinates, which LAS cannot store", scan.source)
     codes = las_codes(cloud.class_names, label_map)
     header = laspy.LasHeader(point_format=las_point_format(scan), version="1.4")
+    header.generating_software = "icm3d"
     xyz = scan.xyz.astype(np.float64)
     source_path, source = source_las_header(cloud) or (None, None)
     if source is None and any(p.suffix.lower() in (".las", ".laz") for p in cloud.protected[1:]):
@@ -517,6 +566,9 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
                          f"(scales {list(header.scales)}, offsets {list(header.offsets)})", scan.source) from None
     for name, values in {**standard, **extra}.items():
         las[name] = values
+    for name in ("return_number", "number_of_returns"):  # LAS numbers returns from 1: one return each
+        if name not in standard:
+            las[name] = np.ones(scan.num_points, np.uint8)
     if scan.rgb is not None:
         rgb16 = source_las_colours(source_path, scan.rgb) if source_path is not None else None
         if rgb16 is None:
@@ -570,11 +622,12 @@ def las_scales(xyz: np.ndarray) -> np.ndarray:
 
 
 def source_las_header(cloud: Labelled):
-    """``(path, header)`` of the LAS/LAZ scan ``cloud`` was segmented from (its summary's input),
-    if that file is still there and holds as many points; else None."""
+    """``(path, header)`` of the LAS/LAZ file ``cloud`` was read from (a labelled LAS: its
+    ground truth, another tool's labels), or else segmented from (its summary's input), if that
+    file is still there and holds as many points; else None."""
     import laspy
 
-    for path in cloud.protected[1:]:
+    for path in cloud.protected:
         if path.suffix.lower() not in (".las", ".laz") or not path.is_file():
             continue
         try:
@@ -664,15 +717,27 @@ def write_csv(cloud: Labelled, out: Path, overwrite: bool) -> Path:
     cloud.check_target(path, overwrite)
     columns = scalar_columns(output_columns(_plain(cloud), _segmentation(cloud)))
     formats = []
-    for values in columns.values():
-        kind = values.dtype.kind
-        formats.append("%d" if kind in "iub" else "%.17g" if values.dtype.itemsize > 4 else "%.9g")
     table = np.empty((cloud.scan.num_points, len(columns)), dtype=object)
-    for j, values in enumerate(columns.values()):
+    for j, (name, values) in enumerate(columns.items()):
+        kind = values.dtype.kind
+        if kind in "US":  # text: quoted, as RFC 4180 has it
+            values = np.array([csv_quoted(v.decode("utf-8", "replace") if kind == "S" else str(v)) for v in values.tolist()], object)
+        elif kind not in "biuf":
+            raise InputError(f"field {name!r} holds {values.dtype} values, which CSV cannot store", cloud.scan.source)
+        formats.append("%s" if kind in "US" else "%d" if kind in "iub" else "%.17g" if values.dtype.itemsize > 4 else "%.9g")
         table[:, j] = values
+    header = ",".join(csv_quoted(name) for name in columns)
     with atomic_path(path, overwrite) as tmp:
-        np.savetxt(tmp, table, fmt=formats, delimiter=",", header=",".join(columns), comments="")
+        np.savetxt(tmp, table, fmt=formats, delimiter=",", header=header, comments="", encoding="utf-8")
     return path
+
+
+def csv_quoted(text: str) -> str:
+    """A CSV cell: ``text`` as it is, or in double quotes (its own doubled) where it holds a
+    comma, a quote, a line break or edge spaces (RFC 4180)."""
+    if any(c in text for c in ',"\r\n') or text != text.strip():
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 def write_copy(cloud: Labelled, out: Path, overwrite: bool, fmt: str, color_by: str = "instance") -> Path:
@@ -721,10 +786,9 @@ def pcl_ready(scan: Scan, seg: Segmentation) -> Scan:
         error = float(np.abs(single[finite] - xyz[finite]).max(initial=0.0))
         if error <= PCL_FLOAT_TOLERANCE:
             xyz = single
-        else:
-            log.warning("%s: its coordinates need double precision (float32 would move points by up to %.3g m), "
-                        "so the PCD keeps them double, which PCL's point types and Open3D's legacy reader read as "
-                        "zeros (open3d.t.io reads them; or export --to las)", scan.source, error)
+        else:  # the PCD writer warns of double coordinates
+            log.info("%s: its coordinates need double precision (float32 would move points by up to %.3g m), "
+                     "so the PCD keeps them double (or export --to las)", scan.source, error)
     return replace(scan, xyz=xyz, extra=extra)
 
 
@@ -766,18 +830,22 @@ def export_files(inputs: Sequence[str | Path], to: str, out_dir: Path | None = N
     return out
 
 
+SEGMENT_OUTPUT_SUFFIX = ".icm3d.ply"
+
+
 def expand_labelled(inputs: Sequence[str | Path]) -> list[Path]:
-    """Files as given; folders give their ``*.icm3d.*`` point clouds (segment's outputs)."""
-    from icm3d_cli.io import is_point_cloud
-    from icm3d_cli.pipeline.batch import expand_inputs, is_own_output
+    """Files as given; folders give their ``*.icm3d.ply`` files (segment's outputs: not the
+    ``X.icm3d.<ext>`` of earlier exports, which would be exported again over their own names)."""
+    from icm3d_cli.pipeline.batch import expand_inputs
 
     found: list[Path] = []
     for item in inputs:
         if Path(str(item)).is_dir():
             found.extend(p for p in sorted(Path(str(item)).iterdir())
-                         if p.is_file() and is_own_output(p) and is_point_cloud(p))
+                         if p.is_file() and p.name.lower().endswith(SEGMENT_OUTPUT_SUFFIX))
         else:
             found.extend(expand_inputs([item]))
     if not found:
-        raise InputError("no labelled clouds found", ", ".join(map(str, inputs)))
+        raise InputError(f"no labelled clouds found (a folder gives segment's *{SEGMENT_OUTPUT_SUFFIX} outputs; "
+                         "name other labelled files themselves)", ", ".join(map(str, inputs)))
     return found
