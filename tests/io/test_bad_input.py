@@ -171,7 +171,7 @@ def test_existing_output_not_overwritten(tmp_path):
 def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
     import icm3d_cli.io.ply as ply
 
-    def broken(path, columns, ascii=False, organised=None):
+    def broken(path, columns, ascii=False, organised=None, target=None):
         path.write_bytes(b"ply\nformat binary_little_endian 1.0\n")  # half a file, then a crash
         raise OSError("disk full")
 

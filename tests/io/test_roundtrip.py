@@ -470,6 +470,5 @@ def test_ascii_ply_headers_the_text_path_leaves_to_plyfile_or_refuses(tmp_path):
                   "property float z\nelement face 1\nproperty list uchar int vertex_indices\n", ["0 0 0", "1 1 1", "3 0 1"])
     with pytest.raises(InputError, match="truncated"):
         read_scan(short)  # a face line read as the third vertex leaves the face missing
-    with pytest.raises(InputError, match="PLY cannot hold"):
-        write_scan(tmp_path / "name.ply", Scan(xyz=np.zeros((2, 3), np.float32), extra={"höhe": np.ones(2, np.float32)}))
-    assert not list(tmp_path.glob(".name*"))
+    write_scan(tmp_path / "name.ply", Scan(xyz=np.zeros((2, 3), np.float32), extra={"höhe": np.ones(2, np.float32)}))
+    assert list(read_scan(tmp_path / "name.ply").extra) == ["h_he"]  # a name PLY cannot hold, renamed (warned)

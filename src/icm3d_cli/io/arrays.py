@@ -4,16 +4,19 @@
   their values can be colours (0-255 or 0-1; else ``c3``-``c5``, with a warning); further
   columns are kept as ``c6``, ``c7``, ... and become labels with
   ``--fields instance=7,semantic=6``.
-- NPZ: named arrays: coordinates as ``xyz``/``coord``/``points``/``positions`` (N, 3), colours as
+- NPZ: named arrays: coordinates as ``xyz``/``coord``/``points``/``positions``/``pos`` (N, 3), colours as
   ``rgb``/``color``/``colors`` (N, 3), labels as ``instance``/``semantic`` (and the usual aliases),
   optional ``class_names`` and ``organised`` (width, height; or coordinates as ``(H, W, 3)``);
-  every other (N,) or (N, k) array is kept as an extra field.
+  every other (N,) or (N, k) array is kept as an extra field ((N, 1) as (N,)); arrays of
+  Python objects are left out (never unpickled), with a warning.
 """
 
 from __future__ import annotations
 
 import io
+import logging
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +25,9 @@ from icm3d_cli.errors import InputError
 from icm3d_cli.io.fields import FieldMap, scan_from_columns, unnamed_columns
 from icm3d_cli.scan import Scan
 
-XYZ_KEYS = ("xyz", "coord", "coords", "points", "positions")
+log = logging.getLogger("icm3d")
+
+XYZ_KEYS = ("xyz", "coord", "coords", "points", "positions", "pos")
 RGB_KEYS = ("rgb", "color", "colors")
 
 
@@ -46,19 +51,38 @@ def read_npy(path: Path, fields: FieldMap | None = None) -> Scan:
     if array.ndim == 3 and array.shape[2] >= 3:
         organised = (array.shape[1], array.shape[0]) if array.shape[0] > 1 else None  # one row: no image
         array = array.reshape(-1, array.shape[2])
+    if array.dtype.names:
+        raise InputError(f"holds a structured array (fields {', '.join(array.dtype.names)}); save plain "
+                         "(N, k) numbers, or an NPZ of named arrays", path)
     if array.ndim != 2 or array.shape[1] < 3:
         raise InputError(f"expected an (N, 3+) or organised (H, W, 3+) array, got shape {array.shape}", path)
-    if array.dtype.names or not np.issubdtype(array.dtype, np.number):
-        raise InputError(f"expected a plain numeric array, got {array.dtype}", path)
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise InputError(f"expected a plain array of real numbers, got {array.dtype}", path)
+    if array.shape[1] > max(array.shape[0], TRANSPOSED_MIN_COLUMNS):  # a cloud has more points than fields
+        raise InputError(f"shape {array.shape}: more columns than rows, a transposed (k, N) array? "
+                         "save it as (N, k), one row per point", path)
     scan = scan_from_columns(unnamed_columns(array, source=path), path, fields)
     scan.organised = organised if organised and organised[0] * organised[1] == scan.num_points else None
     return scan
 
 
+TRANSPOSED_MIN_COLUMNS = 16  # fewer columns than this: a tiny cloud, not a transposed one
+
+
 def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
     with _load(path) as archive:
-        arrays = {k: archive[k] for k in archive.files}
-    key = next((k for k in arrays if k.lower() in XYZ_KEYS), None)
+        arrays = {}
+        for k in archive.files:
+            try:
+                arrays[k] = archive[k]
+            except ValueError as e:  # an object array: never unpickled; metadata beside the points
+                if "pickle" not in str(e):
+                    raise InputError(f"unreadable array {k!r} ({e})", path) from None
+                log.warning("%s: array %r holds Python objects, which icm3d never loads: left out", path, k)
+            except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+                raise InputError(f"array {k!r} is damaged ({e})", path) from None
+    named = sorted((k for k in arrays if k.lower() in XYZ_KEYS), key=lambda k: XYZ_KEYS.index(k.lower()))
+    key = next((k for k in named if arrays[k].shape[-1:] == (3,)), named[0] if named else None)  # xyz before a (N, 6) points
     if key is None:
         raise InputError(f"NPZ has no coordinates (expected one of {', '.join(XYZ_KEYS)})", path)
     xyz = arrays.pop(key)
@@ -85,6 +109,8 @@ def read_npz(path: Path, fields: FieldMap | None = None) -> Scan:
     for name, values in arrays.items():
         if values.ndim == 0:
             continue  # scalar metadata
+        if values.ndim == 2 and values.shape[1] == 1:  # (N, 1): a column saved as a matrix (labels, often)
+            values = values[:, 0]
         if values.ndim == 1:
             columns[name] = values
         elif len(values) != len(xyz):

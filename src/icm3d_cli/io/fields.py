@@ -34,6 +34,7 @@ COLOUR_TRIPLES = (
     ("red", "green", "blue"),
     ("r", "g", "b"),
     ("diffuse_red", "diffuse_green", "diffuse_blue"),
+    ("rf", "gf", "bf"),  # CloudCompare's text export of float colours
 )
 OUTPUT_LABELS = ("instance", "semantic", "score")
 
@@ -77,11 +78,25 @@ def looks_like_colours(values: np.ndarray) -> bool:
     return bool(values.size == 0 or (np.isfinite(values).all() and values.min() >= 0 and values.max() <= 255))
 
 
+def looks_like_normals(values: np.ndarray) -> bool:
+    """Three columns that are unit vectors in every row, and not only 0s and 1s (a cloud of pure
+    primary colours in 0-1 has unit rows too)."""
+    if values.size == 0 or not np.isfinite(values).all():
+        return False
+    lengths = np.sqrt(np.einsum("ij,ij->i", values, values))
+    fractional = bool(((values != 0) & (values != 1)).any())
+    return bool(np.abs(lengths - 1.0).max() <= NORMAL_LENGTH_TOLERANCE) and fractional
+
+
+NORMAL_LENGTH_TOLERANCE = 1e-3  # text files round normals to a few digits
+
+
 def unnamed_columns(table: np.ndarray, intensity_first: bool = False, source: object = None) -> dict[str, np.ndarray]:
-    """Columns of an ``(N, k >= 3)`` table without names: x, y, z; then red, green, blue when
-    there are three more columns whose values can be colours (0-255 or 0-1; anything else, such
-    as normals, is not silently clipped into colours: those columns keep plain names, with a
-    warning); then ``c<j>`` for column ``j`` (name labels among them with ``--fields``).
+    """Columns of an ``(N, k >= 3)`` table without names: x, y, z; then nx, ny, nz when the next
+    three columns are unit vectors in every row (:func:`looks_like_normals`: normals of a floor,
+    all >= 0, could pass for colours), else red, green, blue when they can be colours (0-255 or
+    0-1; anything else is not silently clipped into colours: those columns keep plain names, with
+    a warning); then ``c<j>`` for column ``j`` (name labels among them with ``--fields``).
     ``intensity_first`` (Leica PTS, ``x y z intensity r g b``): column 3 is ``intensity``."""
     columns = {"x": table[:, 0], "y": table[:, 1], "z": table[:, 2]}
     start = 3
@@ -90,7 +105,11 @@ def unnamed_columns(table: np.ndarray, intensity_first: bool = False, source: ob
         start = 4
     if table.shape[1] >= start + 3:
         rgb = table[:, start:start + 3]
-        if looks_like_colours(rgb):
+        if looks_like_normals(rgb):
+            log.info("%s: columns %d-%d are unit vectors: read as normals nx, ny, nz", source or "cloud", start, start + 2)
+            columns.update(nx=rgb[:, 0], ny=rgb[:, 1], nz=rgb[:, 2])
+            start += 3
+        elif looks_like_colours(rgb):
             columns.update(red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
             start += 3
         else:
@@ -128,7 +147,8 @@ def _resolve_override(columns: Mapping[str, np.ndarray], name: str, kind: str, p
 
 def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
     """Colours of any common encoding as uint8 0-255: uint8 as is, 16-bit scaled down (unless all
-    values already fit 8 bits), floats in 0-1 scaled up, other floats clipped to 0-255."""
+    values already fit 8 bits; whole-number floats too, as text files hold them), floats in 0-1
+    scaled up, other floats clipped to 0-255 (warned)."""
     if rgb.dtype == np.uint8:
         return rgb
     if np.issubdtype(rgb.dtype, np.integer):
@@ -140,8 +160,13 @@ def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
     if bad:
         log.warning("%d colour values are non-finite or negative; they are read as 0", bad)
         values = np.where(np.isfinite(values), values, 0.0)
-    if values.size and values.max() <= 1.0:
+    top = float(values.max()) if values.size else 0.0
+    if top <= 1.0:
         values = values * 255.0
+    elif top > 255.0 and top <= 65535.0 and np.array_equal(values, np.floor(values)):  # 16-bit, as text (PDAL's CSV)
+        return (np.clip(values, 0, 65535).astype(np.uint32) >> 8).astype(np.uint8)
+    elif top > 255.0:
+        log.warning("colour values reach %g, beyond 0-255 and not 16-bit whole numbers: clipped to 255", top)
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
 
 

@@ -109,6 +109,8 @@ def read_header(path: Path) -> PcdHeader:
     if data not in ("ascii", "binary", "binary_compressed"):
         raise InputError(f"PCD header: DATA {data!r} (known: ascii, binary, binary_compressed)", path)
     for axis in "xyz":
+        if axis not in fields and fields.count(axis.upper()) == 1:
+            fields[fields.index(axis.upper())] = axis  # X Y Z, as PLY and text files may spell them too
         if axis not in fields:
             raise InputError(f"PCD has no {axis} field (fields: {' '.join(fields)})", path)
     return PcdHeader(tuple(fields), dtypes, tuple(counts), width, height, points, viewpoint, data, offset)
@@ -165,6 +167,8 @@ def _field_values(path: Path, header: PcdHeader) -> list[np.ndarray]:
             if j in exact:
                 out.append(exact[j])
                 continue
+            if name.lower() in PACKED_COLOURS and dtype.kind == "f":
+                values = np.where(np.isfinite(values), values, 0)  # an organised cloud's NaN rows: black
             if name.lower() in PACKED_COLOURS and dtype.kind == "f" and _integral(values):
                 dtype = np.dtype("<u4")  # PCL prints a float-typed packed colour as its 32 bits' integer
             elif name.lower() in PACKED_COLOURS and dtype.kind == "f":
@@ -264,17 +268,17 @@ def read_pcd(path: Path, fields: FieldMap | None = None) -> Scan:
 
 
 def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
-              organised: tuple[int, int] | None = None) -> None:
+              organised: tuple[int, int] | None = None, target: Path | None = None) -> None:
     """PCD v0.7, binary (or ``ascii``), written here in Open3D's layout (:func:`pcd_layout`);
     ``organised`` (width, height) sets WIDTH and HEIGHT, else the cloud is one row. ASCII values
     carry the digits that give them back exactly (Open3D's writer kept 10: half a millimetre off
-    on UTM coordinates)."""
+    on UTM coordinates). ``target``: the name warnings give (``path`` may be a temporary one)."""
     out = pcd_layout(columns)
     n = len(out["x"])
     if out["x"].dtype.itemsize > 4:
         log.warning("%s: its coordinates are written as doubles, as the source holds them, which PCL's point types "
                     "and Open3D's legacy reader read as zeros (open3d.t.io reads them; export --to pcd writes "
-                    "float32 where that keeps the points within 0.1 mm)", path.name)
+                    "float32 where that keeps the points within 0.1 mm)", (target or path).name)
     width, height = organised if organised and organised[0] * organised[1] == n else (n, 1)
     types = [_pcd_type(v) for v in out.values()]
     header = "\n".join([

@@ -174,16 +174,36 @@ def _ply_dtype(values: np.ndarray, name: str = "") -> np.ndarray:
     raise TypeError(f"cannot store {values.dtype} in PLY")
 
 
+def ply_names(columns: dict[str, np.ndarray], path: Path) -> dict[str, np.ndarray]:
+    """The columns under names PLY can hold (one word of ASCII: LAS extra bytes, NPZ keys and E57
+    fields may have spaces or other letters): others with ``_`` for each space or non-ASCII
+    letter (``my label`` -> ``my_label``; ``_`` in front while the name is taken), warned."""
+    out: dict[str, np.ndarray] = {}
+    renamed = []
+    for name, values in columns.items():
+        if name.isascii() and len(name.split()) == 1 and name.strip() == name:
+            out[name] = values
+            continue
+        new = "".join(c if c.isascii() and not c.isspace() else "_" for c in name) or "_"
+        while new in out or new in columns:
+            new = "_" + new
+        out[new] = values
+        renamed.append(f"{name!r} as {new}")
+    if renamed:
+        log.warning("%s: fields whose names PLY cannot hold (one word of ASCII) are written as: %s", path.name,
+                    ", ".join(renamed))
+    return out
+
+
 def write_ply(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
-              organised: tuple[int, int] | None = None) -> None:
+              organised: tuple[int, int] | None = None, target: Path | None = None) -> None:
     """Binary little-endian (or ``ascii``) PLY of the columns; an organised cloud's width and
-    height go into a comment (``icm3d organised W H``), which PLY has no field for."""
+    height go into a comment (``icm3d organised W H``), which PLY has no field for. ``target``:
+    the name warnings give (``path`` may be a temporary one)."""
     from plyfile import PlyData, PlyElement
 
-    converted = {name: _ply_dtype(np.asarray(v), name) for name, v in scalar_columns(columns).items()}
-    for name in converted:
-        if not name.isascii() or len(name.split()) != 1:
-            raise InputError(f"field {name!r} has a name PLY cannot hold (one word of ASCII): rename it, or write NPZ")
+    converted = ply_names({name: _ply_dtype(np.asarray(v), name) for name, v in scalar_columns(columns).items()},
+                          target or path)
     comments = ["written by icm3d"] + ([f"{ORGANISED_COMMENT} {organised[0]} {organised[1]}"] if organised else [])
     if ascii:
         _write_ascii_ply(path, converted, comments)

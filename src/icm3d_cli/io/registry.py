@@ -128,7 +128,7 @@ def _write(path: Path, fmt: str, scan: Scan, columns: dict, overwrite: bool, asc
         if fmt == "ply":
             from icm3d_cli.io.ply import write_ply
 
-            write_ply(tmp, columns, ascii=ascii, organised=scan.organised)
+            write_ply(tmp, columns, ascii=ascii, organised=scan.organised, target=path)
         elif fmt == "npz":
             from icm3d_cli.io.arrays import write_npz
 
@@ -136,4 +136,4 @@ def _write(path: Path, fmt: str, scan: Scan, columns: dict, overwrite: bool, asc
         else:
             from icm3d_cli.io.pcd import write_pcd
 
-            write_pcd(tmp, columns, ascii=ascii, organised=scan.organised)
+            write_pcd(tmp, columns, ascii=ascii, organised=scan.organised, target=path)

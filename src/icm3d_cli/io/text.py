@@ -35,7 +35,7 @@ def _split(line: str, delimiter: str | None) -> list[str]:
 
 def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
     try:
-        with open(path, encoding="utf-8", errors="strict") as f:
+        with open(path, encoding="utf-8-sig", errors="strict") as f:  # -sig: Excel's "CSV UTF-8" starts with a BOM
             lines = [f.readline() for _ in range(3)]
     except UnicodeDecodeError as e:
         raise InputError("not a text point cloud (binary content)", path) from e
@@ -55,7 +55,8 @@ def read_text(path: Path, fields: FieldMap | None = None) -> Scan:
     try:
         with warnings.catch_warnings():  # "input contained no data": reported below as our own error
             warnings.simplefilter("ignore", UserWarning)
-            table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None)
+            table = np.loadtxt(path, delimiter=delimiter, skiprows=skip, dtype=np.float64, ndmin=2, comments=None,
+                               encoding="utf-8-sig")
     except ValueError as e:
         reason = str(e).split("; use `usecols`")[0]  # NumPy's advice names its own API
         raise InputError(f"malformed text cloud ({reason})", path) from e

@@ -291,6 +291,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     failed :class:`FileResult`."""
     from icm3d_cli.io import read_scan, write_scan
     from icm3d_cli.io.atomic import write_bytes_atomic
+    from icm3d_cli.io.fields import storable
     from icm3d_cli.pipeline.summary import scan_summary
 
     capture = _Capture()
@@ -300,6 +301,8 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     try:
         scan = read_scan(job.input, fields=batch.fields)
         result.points = scan.num_points
+        for name, values in scan.extra.items():  # a field the PLY output cannot hold: said before the network runs
+            storable(values[:0], name, "PLY")
         for message in scan_warnings(scan.xyz, model, options, scan.organised, scan.units):
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress, workers)
