@@ -60,8 +60,15 @@ def train(
             sets.append(f"run.init_from={json.dumps(init)}")
         if workers is not None:
             sets.append(f"run.workers={workers}")
-        if resume and config is None and not overrides and (out / "config.toml").exists():
-            config = str(out / "config.toml")
+        from icm3d_cli.pipeline.checkpoints import find_checkpoint
+
+        own = out / "config.toml"
+        if resume and own.exists() and find_checkpoint(out / "checkpoints" / "last") is not None:
+            # the run's own settings; --set and the options above change keys of it
+            if config is not None and Path(config).resolve() != own.resolve():
+                raise UsageError(f"--resume continues {out} with its own config.toml: drop -c {config} "
+                                 "(change single keys with --set)")
+            config = str(own)
         cfg = resolve_config(config, sets)
         if epochs is not None:
             from icm3d_cli.data.datasets import open_dataset

@@ -82,7 +82,14 @@ def load_training_state(folder: Path, network: torch.nn.Module, optimizer: torch
     if found is None:
         raise UsageError(f"--resume: no checkpoint in {folder}")
     loaded, _ = load_model(found)
-    network.load_state_dict(loaded.state_dict())
+    try:
+        network.load_state_dict(loaded.state_dict())
+    except RuntimeError as e:  # the config's model settings give another network than the run's
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        first = lines[1] if len(lines) > 1 else lines[0] if lines else ""
+        raise UsageError(f"--resume: the network in {found} does not fit the model settings given ({first.rstrip('.')}); "
+                         f"a resumed run keeps the model it began with: leave model keys out of --set, or start a "
+                         f"new run from it with --init {found}") from None
     trainer = json.loads((found / TRAINER_FILE).read_text(encoding="utf-8"))
     _restore_optimizer(optimizer, load_file(str(found / OPTIMIZER_FILE)), trainer.pop("optimizer"))
     return trainer

@@ -245,15 +245,16 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
         log(init_from_model(network, list(config.model.class_names), config.run.init_from, config.run.init_fresh,
                             config.model.feature_names).describe(config.run.init_from))
     keep_frozen = frozen_modules(network, o.train_only) if o.train_only else []
+    if resume:  # before the run's config.toml is rewritten: a checkpoint that does not fit leaves it as it was
+        record = load_training_state(last_dir, network, optimizer)
+        state = TrainState(record["step"], record.get("best"), record.get("best_step"), record.get("seconds", 0.0),
+                           record.get("last_val", {}))
     if dist.main:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.toml").write_text(to_toml(config.to_dict()), encoding="utf-8")
         if not resume and metrics_path.exists():  # left by a start that saved no checkpoint
             metrics_path.unlink()
     if resume:
-        record = load_training_state(last_dir, network, optimizer)
-        state = TrainState(record["step"], record.get("best"), record.get("best_step"), record.get("seconds", 0.0),
-                           record.get("last_val", {}))
         if dist.main:
             _truncate_log(metrics_path, state.step)
         log(f"resuming at step {state.step}")
