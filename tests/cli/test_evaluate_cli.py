@@ -205,3 +205,34 @@ def test_class_list_in_the_ground_truth_folder_is_not_a_scan(dataset):
                                  "--classes", str(dataset / "gt" / "classes.txt"), "--json", "-"])
     assert result.exit_code == 0, result.stderr
     assert json.loads(result.stdout)["num_scans"] == 2
+
+
+def test_a_ground_truth_class_list_of_its_own_is_matched_by_name(dataset):
+    """The ground truth's classes.txt lists the classes in another order, and one more: its
+    class ids are moved onto the predictions' classes by name (they were scored under the
+    predictions' names for the same ids), the extra class is added and warned of."""
+    from icm3d_cli.io import read_scan
+
+    own = ["sofa", "chair", "table", "lamp"]
+    for k in range(2):
+        path = dataset / "gt" / f"scene{k}.ply"
+        gt = read_scan(path)
+        gt.semantic = np.array([own.index(n) for n in ("chair", "table", "sofa")], np.int32)[gt.semantic]
+        write_scan(path, gt, overwrite=True)
+        (dataset / "pred" / f"scene{k}.icm3d.json").write_text(json.dumps({"classes": ["chair", "table", "sofa"]}))
+    (dataset / "gt" / "classes.txt").write_text("\n".join(own) + "\n")
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads(result.stdout)
+    assert metrics["classes"] == ["chair", "table", "sofa", "lamp"]
+    assert metrics["scannet"]["mAP"] == 1.0 and metrics["semantic"]["per_class"]["chair"]["IoU"] == 1.0
+    assert "differs from the predictions': classes matched by name; lamp none of the predictions' classes" in result.stderr
+    for k in range(2):  # predictions without summaries: the ground truth's list is the class list
+        (dataset / "pred" / f"scene{k}.icm3d.json").unlink()
+    (dataset / "gt" / "classes.txt").write_text("chair\ntable\nsofa\n")
+    for k in range(2):
+        (dataset / "gt" / f"scene{k}.ply").unlink(), (dataset / "pred" / f"scene{k}.icm3d.ply").unlink()
+        make_pair(dataset, f"scene{k}", seed=k)
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["classes"] == ["chair", "table", "sofa"]

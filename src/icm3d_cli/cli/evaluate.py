@@ -116,13 +116,15 @@ def evaluate(
 
             check_writable(json_out, overwrite)
         from icm3d_cli.metrics.evaluate import evaluate as run_metrics
-        from icm3d_cli.pipeline.evaluate import iter_pairs, pair_files, resolve_classes
+        from icm3d_cli.pipeline.evaluate import (ground_truth_class_lists, iter_pairs, pair_files, resolve_classes,
+                                                 with_ground_truth_classes)
 
         pairs = pair_files(predictions, gt)
-        names = resolve_classes(pairs, classes)
+        gt_lists = ground_truth_class_lists(pairs)
+        names = with_ground_truth_classes(resolve_classes(pairs, classes, gt_lists), gt_lists)
         excluded = [c.strip() for c in exclude_classes.split(",") if c.strip()]
         info(f"evaluating {len(pairs)} scan{'' if len(pairs) == 1 else 's'}")
-        result = run_metrics(iter_pairs(pairs, fields), names, excluded, min_points)
+        result = run_metrics(iter_pairs(pairs, fields, names, gt_lists), names, excluded, min_points)
         _output(result, json_out, overwrite)
 
 

@@ -4,6 +4,9 @@ Pairing: a prediction ``X.icm3d.ply`` (what ``segment`` writes) or ``X.<ext>`` b
 ground truth ``X.<ext>`` — the key is the file name up to ``.icm3d.`` or its suffix. Class names
 come from ``--classes`` (one per line, line index = class id) or from the predictions' JSON
 summaries (``X.icm3d.json``, key ``classes``), which must agree with each other and with the file.
+The ground truth's own class list, where it has one (``classes.txt`` beside it, as ``synth`` and
+folder datasets keep it, or an NPZ's ``class_names``), is matched by name: its classes the
+predictions never name are added to the evaluated ones (they score as found by nothing).
 """
 
 from __future__ import annotations
@@ -13,8 +16,12 @@ from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
+import logging
+
 from icm3d_cli.errors import InputError, UsageError
-from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
+from icm3d_cli.pipeline.batch import CLASS_LIST_NAME, OUTPUT_MARKER, expand_inputs
+
+log = logging.getLogger("icm3d")
 
 
 COLOURED_MARKER = ".colored"  # export --to colored-ply writes X.colored.ply
@@ -113,25 +120,85 @@ def classes_from_summaries(predictions: Sequence[Path]) -> list[str] | None:
     return found
 
 
-def resolve_classes(pairs: Sequence[tuple[Path, Path]], classes_file: Path | None) -> list[str]:
+def resolve_classes(pairs: Sequence[tuple[Path, Path]], classes_file: Path | None,
+                    gt_lists: dict[Path, list[str]] | None = None) -> list[str]:
+    """``--classes``, else the predictions' summaries' list, else the ground truth's ``classes.txt``
+    (where every ground-truth file has the same one: predictions of another tool, by class id)."""
     from_summaries = classes_from_summaries([p for p, _ in pairs])
     if classes_file is not None:
         names = read_class_list(classes_file)
         if from_summaries is not None and from_summaries != names:
-            raise InputError("--classes disagrees with the class list in the predictions' summaries", classes_file)
+            k = next((i for i, (a, b) in enumerate(zip(names, from_summaries)) if a != b), min(len(names), len(from_summaries)))
+            at = (f"class {k} is {names[k]!r} there, {from_summaries[k]!r} in the summaries"
+                  if k < min(len(names), len(from_summaries)) else f"{len(names)} classes there, {len(from_summaries)} in the summaries")
+            raise InputError(f"--classes disagrees with the class list in the predictions' summaries ({at}); --classes "
+                             "names the predictions' classes (a ground truth's classes.txt beside it is matched by name)",
+                             classes_file)
         return names
     if from_summaries is None:
+        lists = list((gt_lists or {}).values())
+        if len(lists) == len(pairs) and lists and all(names == lists[0] for names in lists):
+            return list(lists[0])
         raise UsageError("no class list: pass --classes FILE (one class name per line)")
     return from_summaries
 
 
-def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None):
-    """Read one pair into an :class:`~icm3d_cli.metrics.inputs.EvalScan`."""
+def ground_truth_class_lists(pairs: Sequence[tuple[Path, Path]]) -> dict[Path, list[str]]:
+    """The class list beside each ground-truth file that has one (``classes.txt`` in its folder)."""
+    lists: dict[Path, list[str] | None] = {}
+    out: dict[Path, list[str]] = {}
+    for _, gt in pairs:
+        path = gt.parent / CLASS_LIST_NAME
+        if path not in lists:
+            lists[path] = read_class_list(path) if path.is_file() else None
+        if lists[path] is not None:
+            out[gt] = lists[path]
+    return out
+
+
+def with_ground_truth_classes(names: list[str], gt_lists: dict[Path, list[str]]) -> list[str]:
+    """``names`` and then the ground truth's classes it lacks (warned: nothing predicts them, so
+    they score 0 where they hold instances, and the class-agnostic figures count them)."""
+    extra = list(dict.fromkeys(n for gt_names in gt_lists.values() for n in gt_names if n not in names))
+    differ = sorted({str(p.parent / CLASS_LIST_NAME) for p, gt_names in gt_lists.items() if gt_names != names[:len(gt_names)]})
+    if differ:
+        log.warning("the ground truth's class list (%s) differs from the predictions': classes matched by name%s",
+                    ", ".join(differ), f"; {', '.join(extra)} none of the predictions' classes" if extra else "")
+    return names + extra
+
+
+def ground_truth_lut(gt_names: Sequence[str], names: Sequence[str]):
+    """Ground-truth class id -> evaluated class id (by name), with a last entry for the ids the
+    ground truth's list does not hold (-1: unknown)."""
+    import numpy as np
+
+    lut = np.full(len(gt_names) + 1, -1, np.int64)
+    for k, name in enumerate(gt_names):
+        lut[k] = names.index(name) if name in names else -1
+    return lut
+
+
+def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None,
+              names: Sequence[str] | None = None, gt_names: Sequence[str] | None = None):
+    """Read one pair into an :class:`~icm3d_cli.metrics.inputs.EvalScan`; the ground truth's
+    class ids are moved onto ``names`` by name where it has a class list of its own (``gt_names``,
+    else an NPZ's ``class_names``)."""
+    import numpy as np
+
     from icm3d_cli.io import read_scan
     from icm3d_cli.metrics.inputs import EvalScan
 
     pred = read_scan(prediction)
     gt = read_scan(ground_truth, fields=gt_fields)
+    own = gt_names if gt_names is not None else gt.class_names
+    if names is not None and own and list(own) != list(names[:len(own)]) and gt.semantic is not None:
+        missing = sorted(set(own) - set(names))
+        if missing:  # an NPZ's classes (the classes.txt ones are added to the evaluated list)
+            raise InputError(f"its classes {', '.join(missing)} are none of the evaluated ones "
+                             "(give --classes a list that holds them)", ground_truth)
+        lut = ground_truth_lut(own, names)
+        ids = gt.semantic.astype(np.int64)
+        gt.semantic = lut[np.where((ids >= 0) & (ids < len(own)), ids, len(own))].astype(np.int32)
     if pred.instance is None or pred.semantic is None:
         raise InputError("prediction has no instance/semantic fields", prediction)
     if gt.instance is None or gt.semantic is None:
@@ -146,9 +213,10 @@ def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None
     )
 
 
-def iter_pairs(pairs: Sequence[tuple[Path, Path]], gt_fields: str | None = None) -> Iterator:
+def iter_pairs(pairs: Sequence[tuple[Path, Path]], gt_fields: str | None = None, names: Sequence[str] | None = None,
+               gt_lists: dict[Path, list[str]] | None = None) -> Iterator:
     for pred, gt in pairs:
-        yield load_pair(pred, gt, gt_fields)
+        yield load_pair(pred, gt, gt_fields, names, (gt_lists or {}).get(gt))
 
 
 def class_lut(model_classes: list[str], target: list[str], mapping: dict | None = None):
