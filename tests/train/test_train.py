@@ -446,3 +446,25 @@ def test_train_only_moves_the_named_layers_and_nothing_else(tmp_path):
     bad = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(tmp_path / "bad"), "--set", 'optim.train_only=["semantc."]'])
     assert bad.exit_code == 2 and "semantc." in bad.stderr and "semantic." in bad.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_bad_scan_met_late_saves_last_before_the_error(tmp_path, monkeypatch):
+    """A file that fails when a block is first drawn from it, steps into a run: `last` holds the
+    steps before it (they were lost), the error is the file's, and --resume goes on."""
+    from icm3d_cli.errors import InputError
+    from icm3d_cli.pipeline import train_data
+
+    original = train_data.BlockDataset.__getitem__
+
+    def failing(self, i):
+        return train_data.ScanFailure(InputError("malformed PLY (early end-of-file)", tmp_path / "broken.ply")) if i >= 4 \
+            else original(self, i)
+
+    monkeypatch.setattr(train_data.BlockDataset, "__getitem__", failing)
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["train", "-c", str(TINY), "-o", str(run), "--set", "validation.every=0"])
+    assert result.exit_code == 3 and "broken.ply: malformed PLY" in result.stderr
+    assert "saved" in result.stderr and json.loads((run / "checkpoints" / "last" / "trainer.json").read_text())["step"] == 2
+    monkeypatch.setattr(train_data.BlockDataset, "__getitem__", original)
+    resumed = runner.invoke(app, ["--quiet", "train", "-o", str(run), "--resume"])
+    assert resumed.exit_code == 0, resumed.stderr

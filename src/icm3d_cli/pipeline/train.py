@@ -382,6 +382,9 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
     # the process's exit skips finalisers (cli.app._exit), and the resource tracker would warn.
     del batches
     if failure is not None:
+        if dist.main and state.step > 0:  # hours of steps are not lost to a bad file met late
+            checkpoint(last_dir)
+            log(f"stopped by an error: saved {last_dir} at step {state.step} (fix or remove the file, then --resume)")
         raise failure
     if interrupted:
         if dist.main:
