@@ -88,7 +88,7 @@ def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFA
     a model for another scale of scene, coordinates stored too coarsely."""
     settings = SegmentOptions.from_options(**options)  # before the model loads: a typo fails at once
     loaded = _model(model)
-    for message in scan_warnings(scan.xyz, loaded, settings, scan.organised, scan.units):
+    for message in scan_warnings(scan.xyz, loaded, settings, scan.organised, scan.units, scan.rgb is not None):
         log.warning("%s: %s", scan.source or "scan", message)
     segmentation, _ = segment_scan(scan, loaded, settings, workers=workers)
     return segmentation

@@ -112,3 +112,38 @@ def test_a_few_far_points_do_not_make_a_room_outdoor_nor_millimetres():
         check_area(far, BlockConfig(), metres=True)
     assert "8 x 6 m" in str(info.value) and "crop those points" in str(info.value)
     check_area(xyz, BlockConfig())  # 600 m x 920 m of windows: under the limit, tiled (only occupied windows cost)
+
+
+def test_a_scan_without_colours_is_warned_of_for_a_model_that_takes_them():
+    from icm3d_cli.pipeline.models import open_model
+    from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings
+
+    model = open_model("indoor-synthetic")
+    xyz = np.random.default_rng(0).random((2000, 3)).astype(np.float32) * [5, 4, 2.5]
+    grey = scan_warnings(xyz, model, SegmentOptions(), coloured=False)
+    assert any("it has no colours, and indoor-synthetic was trained with them" in m for m in grey)
+    assert not any("colours" in m for m in scan_warnings(xyz, model, SegmentOptions(), coloured=True))
+
+
+def test_newcomers_mistakes_get_their_fix_named(tmp_path):
+    from typer.testing import CliRunner
+
+    from icm3d_cli.cli.app import app
+    from icm3d_cli.io import write_scan
+    from icm3d_cli.scan import Scan
+
+    runner = CliRunner()
+    scans = tmp_path / "my-data"
+    scans.mkdir()
+    write_scan(scans / "a.ply", Scan(xyz=np.random.default_rng(1).random((50, 3)), extra={"seg_id": np.ones(50, np.int32)}))
+    result = runner.invoke(app, ["convert", str(scans / "a.ply"), str(tmp_path / "a.las")])
+    assert result.exit_code == 2 and "icm3d export --to las" in result.stderr
+    result = runner.invoke(app, ["train", "--data", str(scans), "-o", str(tmp_path / "run")])
+    assert result.exit_code == 2 and f"folder:{scans}" in result.stderr
+    (scans / "classes.txt").write_text("chair\n")
+    result = runner.invoke(app, ["train", "-c", "tiny-test", "--data", f"folder:{scans}", "--set", 'data.val=""',
+                                 "-o", str(tmp_path / "run")])
+    assert result.exit_code == 3 and "its other fields: seg_id" in result.stderr and "--fields" in result.stderr
+    (tmp_path / "run2" / "checkpoints").mkdir(parents=True)
+    result = runner.invoke(app, ["segment", str(scans / "a.ply"), "-m", str(tmp_path / "run2"), "-o", str(tmp_path / "o")])
+    assert result.exit_code == 4 and "checkpoints/best" in result.stderr

@@ -199,7 +199,8 @@ def open_dataset(spec: str, seed: int = 0) -> Dataset:
     """
     kind, sep, argument = spec.partition(":")
     if not sep or not argument:
-        raise UsageError(f"dataset spec {spec!r} needs the form KIND:ARGUMENT, e.g. {SPEC_HELP}")
+        hint = f" (a folder of labelled scans: folder:{spec})" if Path(spec).is_dir() else ""
+        raise UsageError(f"dataset spec {spec!r} needs the form KIND:ARGUMENT{hint}, e.g. {SPEC_HELP}")
     if kind not in KINDS:
         raise UsageError(f"dataset spec {spec!r}: unknown kind {kind!r} (expected {SPEC_HELP})")
     if kind == "synthetic":

@@ -86,7 +86,9 @@ def load_labelled(path: Path, names: list[str]) -> Scan:
     scan = _read(path)
     if scan.instance is None or scan.semantic is None:
         missing = " and ".join(n for n, a in (("instance", scan.instance), ("semantic", scan.semantic)) if a is None)
-        raise InputError(f"has no {missing} labels (needed for training and evaluation)", path)
+        fields = ", ".join(scan.extra) or "none"
+        raise InputError(f"has no {missing} labels (needed for training and evaluation; its other fields: {fields}; "
+                         "rename them with icm3d convert --fields instance=NAME,semantic=NAME)", path)
     if scan.class_names and list(scan.class_names) != list(names):
         raise InputError(f"its class list {scan.class_names} differs from the folder's {names}", path)
     sem = scan.semantic.astype(np.int32)

@@ -68,7 +68,8 @@ def writable_format(path: Path, fmt: str | None = None) -> str:
         raise UsageError(f"{path}: cannot tell the format to write from its suffix "
                          f"(writable: {', '.join('.' + w for w in WRITABLE)})") from None
     if fmt not in WRITABLE:
-        raise UsageError(f"cannot write {fmt.upper()} (writable: {', '.join(WRITABLE)})")
+        labelled = " (labelled clouds go to LAS/LAZ with icm3d export --to las)" if fmt in ("las", "laz") else ""
+        raise UsageError(f"cannot write {fmt.upper()} (writable: {', '.join(WRITABLE)}){labelled}")
     return fmt
 
 

@@ -87,7 +87,9 @@ def read_model_config(folder: str | Path) -> tuple[ModelConfig, dict[str, Any]]:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ModelError(f"missing {CONFIG_FILE}", folder) from None
+        run = " (a training run? its model folders are checkpoints/best and checkpoints/last)" \
+            if (Path(folder) / "checkpoints").is_dir() else ""
+        raise ModelError(f"missing {CONFIG_FILE}{run}", folder) from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{CONFIG_FILE} is not valid JSON: {exc}", folder) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:

@@ -357,16 +357,28 @@ def coarse_float_warning(xyz: np.ndarray, scale: float = 1.0) -> str | None:
 
 
 def scan_warnings(xyz: np.ndarray, model: Model, options: SegmentOptions,
-                  organised: tuple[int, int] | None = None, units: tuple[str, float] | None = None) -> list[str]:
+                  organised: tuple[int, int] | None = None, units: tuple[str, float] | None = None,
+                  coloured: bool = True) -> list[str]:
     """What segment warns of before it runs on ``xyz``: units that do not look like metres (or
     that the file declares, ``units``), a model made for another scale or kind of scene,
-    coordinates stored too coarsely, and an organised cloud (a depth camera's image,
-    ``organised``) taken as z-up."""
+    coordinates stored too coarsely, an organised cloud (a depth camera's image,
+    ``organised``) taken as z-up, and a scan without colours (``coloured``) for a model that
+    takes them."""
     found = [unit_warning(xyz, options.scale, units) or scale_hint(xyz, options.block_config(model).block_size,
                                                              options.voxel(model), model.name, options.scale,
                                                              up=options.up),
-             coarse_float_warning(xyz, options.scale), camera_frame_hint(organised, options.up)]
+             coarse_float_warning(xyz, options.scale), camera_frame_hint(organised, options.up),
+             colour_hint(model, options, coloured)]
     return [message for message in found if message]
+
+
+def colour_hint(model: Model, options: SegmentOptions, coloured: bool) -> str | None:
+    """A model that takes colours, given a scan without them, sees every point grey: its results
+    are weaker (the shipped models lean on colour; their cards give the figures without)."""
+    if coloured or not options.block_config(model).use_rgb:
+        return None
+    return (f"it has no colours, and {model.name} was trained with them: it sees every point grey and finds fewer "
+            "objects (its model card gives its figures without colours)")
 
 
 def camera_frame_hint(organised: tuple[int, int] | None, up: str) -> str | None:

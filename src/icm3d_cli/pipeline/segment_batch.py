@@ -303,7 +303,8 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
         result.points = scan.num_points
         for name, values in scan.extra.items():  # a field the PLY output cannot hold: said before the network runs
             storable(values[:0], name, "PLY")
-        for message in scan_warnings(scan.xyz, model, options, scan.organised, scan.units):
+        for message in scan_warnings(scan.xyz, model, options, scan.organised, scan.units,
+                                     scan.rgb is not None):
             log.warning("%s: %s", job.input, message)
         segmentation, timings = segment_scan(scan, model, options, progress, workers)
         result.instances = len(segmentation.instances)

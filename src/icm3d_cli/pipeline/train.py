@@ -300,7 +300,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, device: str 
         state.last_val.update(mAP=result["scannet"]["mAP"], mIoU=result["semantic"]["mIoU"])
         _append_jsonl(metrics_path, {"kind": "val", "step": state.step, "seconds": round(time.perf_counter() - t0, 2),
                                      "metric": config.validation.best_metric, "value": value, **state.last_val})
-        log(f"step {state.step}: validation {config.validation.best_metric} = {value}")
+        log(f"step {state.step}: validation {config.validation.best_metric} = "
+            f"{'undefined' if value is None else f'{value:.3f}'}")  # metrics.jsonl keeps every digit
         if value is not None and (state.best is None or value > state.best):
             state.best, state.best_step = value, state.step
             checkpoint(best_dir)
