@@ -120,3 +120,11 @@ def test_segment_refuses_a_field_its_ply_output_cannot_hold_before_the_network_r
 
     result = CliRunner().invoke(app, ["segment", str(tmp_path / "notes.npz"), "-o", str(tmp_path / "out")])
     assert result.exit_code == 3 and "field 'note' holds <U1 values, which PLY cannot store" in result.stderr
+
+
+def test_instance_ids_numbered_from_0_with_minus_1_for_none_are_warned_of(tmp_path, caplog):
+    ids = np.repeat(np.array([-1, 0, 1], np.int32), 10)  # ASIS-style: object 0 would be lost unseen
+    np.savez(tmp_path / "asis.npz", xyz=np.random.default_rng(6).random((30, 3)), instance=ids)
+    with caplog.at_level("WARNING", logger="icm3d"):
+        read_scan(tmp_path / "asis.npz")
+    assert "holds both -1 and 0" in caplog.text

@@ -228,6 +228,11 @@ def scan_from_columns(
         if name is not None:
             labels[kind] = to_int32_labels(columns.pop(name), name, path)
             sources[kind] = name
+    ids = labels.get("instance")
+    if ids is not None and ids.size and ids.min() == -1 and (ids == 0).any():
+        log.warning("%s: instance field %r holds both -1 and 0, which icm3d both reads as no instance (0 = none, "
+                    "1..K objects); if 0 is an object here (-1 = none, as ASIS-style tools number them), add 1 to "
+                    "its ids first", path or "input", sources["instance"])
 
     bad = int((~np.isfinite(xyz).all(axis=1)).sum())
     if bad:
