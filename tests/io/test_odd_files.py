@@ -128,3 +128,24 @@ def test_instance_ids_numbered_from_0_with_minus_1_for_none_are_warned_of(tmp_pa
     with caplog.at_level("WARNING", logger="icm3d"):
         read_scan(tmp_path / "asis.npz")
     assert "holds both -1 and 0" in caplog.text
+
+
+def test_data_beyond_the_headers_point_count_is_warned_of(tmp_path, caplog):
+    (tmp_path / "long.ply").write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                                       "property float z\nend_header\n0 0 0\n1 1 1\n2 2 2\n3 3 3\n")
+    header = ("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\n"
+              "DATA binary\n").encode()
+    (tmp_path / "long.pcd").write_bytes(header + np.arange(12, dtype="<f4").tobytes())
+    with caplog.at_level("WARNING", logger="icm3d"):
+        assert read_scan(tmp_path / "long.ply").num_points == 2
+        assert read_scan(tmp_path / "long.pcd").num_points == 2
+    assert "2 more rows than the 2 vertices" in caplog.text and "2 more points' bytes than the 2 points" in caplog.text
+
+
+def test_minus_one_stored_unsigned_in_a_label_is_read_as_minus_one(tmp_path):
+    labels = np.array([4294967295, 0, 3] * 10, np.uint32)
+    np.savez(tmp_path / "pcl.npz", xyz=np.random.default_rng(7).random((30, 3)), semantic=labels)
+    assert read_scan(tmp_path / "pcl.npz").semantic.tolist()[:3] == [-1, 0, 3]
+    np.savez(tmp_path / "big.npz", xyz=np.random.default_rng(7).random((30, 3)), semantic=labels - 1)
+    with pytest.raises(InputError, match="outside int32"):
+        read_scan(tmp_path / "big.npz")

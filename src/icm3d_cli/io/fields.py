@@ -173,6 +173,12 @@ def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
 def to_int32_labels(values: np.ndarray, name: str, path: Path | None) -> np.ndarray:
     """Labels as int32; floats (as CloudCompare stores scalar fields) must hold whole numbers."""
     if np.issubdtype(values.dtype, np.integer):
+        if values.dtype.kind == "u" and values.size and values.max() > np.iinfo(np.int32).max:
+            wrapped = values == np.iinfo(values.dtype).max  # -1 stored unsigned (PCL's uint32 labels)
+            if values[~wrapped].max(initial=0) <= np.iinfo(np.int32).max:
+                log.warning("%s: label field %r holds %d values of %d, -1 stored unsigned: read as -1", path or "input",
+                            name, int(wrapped.sum()), int(np.iinfo(values.dtype).max))
+                return np.where(wrapped, -1, values).astype(np.int32)
         if values.size and (values.max() > np.iinfo(np.int32).max or values.min() < np.iinfo(np.int32).min):
             raise InputError(f"label field {name!r} has values outside int32", path)
         return values.astype(np.int32)

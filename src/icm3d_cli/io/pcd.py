@@ -185,6 +185,9 @@ def _field_values(path: Path, header: PcdHeader) -> list[np.ndarray]:
     if size < need:
         raise InputError(f"the header declares {header.points:,} points ({need:,} bytes of data) but the file holds "
                          f"{max(size, 0):,} bytes after its header (truncated)", path)
+    if size >= need + record.itemsize:  # whole points beyond POINTS (a byte or two of padding is no news)
+        log.warning("%s: it holds %d more points' bytes than the %s points its header declares; they are not read",
+                    path, (size - need) // record.itemsize, f"{header.points:,}")
     with open(path, "rb") as f:
         f.seek(header.offset)
         records = np.frombuffer(f.read(need), dtype=record, count=header.points)

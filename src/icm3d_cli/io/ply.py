@@ -122,6 +122,9 @@ def _read_ascii_vertices(path: Path, chunk: int = 100_000) -> tuple[dict[str, np
         if rows == count and later and sum(1 for line in f if line.strip()) < later:
             raise InputError(f"the header declares {count:,} vertices and {later:,} more rows (faces...) than the "
                              "file holds (truncated)", path)
+        if rows == count and not later and (extra := sum(1 for line in f if line.strip())):
+            log.warning("%s: it holds %d more rows than the %s vertices its header declares; they are not read",
+                        path, extra, f"{count:,}")
     if rows != count:
         raise InputError(f"the header declares {count:,} vertices but the file holds {rows:,} (truncated)", path)
     table = np.concatenate(parts) if parts else np.zeros((0, width))
