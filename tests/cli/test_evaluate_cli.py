@@ -236,3 +236,30 @@ def test_a_ground_truth_class_list_of_its_own_is_matched_by_name(dataset):
     result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
     assert result.exit_code == 0, result.stderr
     assert json.loads(result.stdout)["classes"] == ["chair", "table", "sofa"]
+
+
+def test_ground_truth_class_lists_read_as_training_reads_them_and_an_npz_of_more_classes(dataset):
+    """An inline comment in the ground truth's classes.txt is no part of the name (as for
+    training folders); a ground-truth NPZ whose class_names hold a class more is matched by name,
+    as a classes.txt is; ids beyond the ground truth's list are an input error."""
+    from icm3d_cli.io import read_scan
+
+    for k in range(2):
+        (dataset / "pred" / f"scene{k}.icm3d.json").write_text(json.dumps({"classes": ["chair", "table", "sofa"]}))
+    (dataset / "gt" / "classes.txt").write_text("chair  # seats\ntable\nsofa\n")
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
+    assert result.exit_code == 0 and json.loads(result.stdout)["scannet"]["mAP"] == 1.0 and "differs" not in result.stderr
+    (dataset / "gt" / "classes.txt").unlink()
+    for k in range(2):
+        gt = read_scan(dataset / "gt" / f"scene{k}.ply")
+        (dataset / "gt" / f"scene{k}.ply").unlink()
+        np.savez(dataset / "gt" / f"scene{k}.npz", xyz=gt.xyz, instance=gt.instance, semantic=gt.semantic + 1,
+                 class_names=np.array(["lamp", "chair", "table", "sofa"]))
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt"), "--json", "-"])
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads(result.stdout)
+    assert metrics["classes"] == ["chair", "table", "sofa", "lamp"] and metrics["scannet"]["mAP"] == 1.0
+    np.savez(dataset / "gt" / "scene0.npz", xyz=gt.xyz, instance=gt.instance, semantic=gt.semantic + 3,
+             class_names=np.array(["lamp", "chair", "table", "sofa"]))
+    result = runner.invoke(app, ["evaluate", str(dataset / "pred"), "--gt", str(dataset / "gt")])
+    assert result.exit_code == 3 and "beyond its class list's 4 classes" in result.stderr

@@ -179,3 +179,23 @@ def test_pcd_conversion_with_double_coordinates_warns_and_usage_messages_name_th
     codes.write_text("chair 300\n")
     result = run("export", path, "--to", "las", "--label-map", codes, "-o", tmp_path / "o")
     assert result.exit_code == 2 and "--label-map gives LAS classification codes outside 0..255: 300" in result.stderr
+
+
+def test_another_tools_labels_keep_their_scores(tmp_path):
+    """Only labels named with --fields are unscored: a file whose instance field has another
+    tool's name (instance_id) keeps its score field as the instances' confidences."""
+    from plyfile import PlyData, PlyElement
+
+    n = 200
+    rows = np.zeros(n, [("x", "f4"), ("y", "f4"), ("z", "f4"), ("instance_id", "i4"), ("semantic", "i4"), ("score", "f4")])
+    rows["x"] = np.random.default_rng(8).random(n)
+    rows["instance_id"] = np.arange(n) // 100 + 1
+    rows["semantic"] = CHAIR
+    rows["score"] = np.where(rows["instance_id"] == 1, 0.25, 0.75)
+    PlyData([PlyElement.describe(rows, "vertex")]).write(str(tmp_path / "other.ply"))
+    classes = tmp_path / "classes.txt"
+    classes.write_text("\n".join(INDOOR_CLASSES) + "\n")
+    result = run("export", tmp_path / "other.ply", "--to", "scannet", "--classes", classes, "-o", tmp_path / "o")
+    assert result.exit_code == 0, result.stderr
+    lines = (tmp_path / "o" / "other.txt").read_text().split()
+    assert [float(v) for v in lines[2::3]] == [0.25, 0.75]

@@ -135,7 +135,7 @@ def test_a_label_column_read_as_colour_is_explained(tmp_path):
     np.save(tmp_path / "six.npy", table)
     message = read_error(tmp_path / "six.npy", fields="instance=3")
     assert "no such field (other fields: none besides the coordinates and colours)" in message
-    assert "3-5 are read as colours" in message
+    assert "else as colours when their values fit 0-255" in message
 
 
 def test_pickled_npy_refused(tmp_path):

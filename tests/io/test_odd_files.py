@@ -149,3 +149,16 @@ def test_minus_one_stored_unsigned_in_a_label_is_read_as_minus_one(tmp_path):
     np.savez(tmp_path / "big.npz", xyz=np.random.default_rng(7).random((30, 3)), semantic=labels - 1)
     with pytest.raises(InputError, match="outside int32"):
         read_scan(tmp_path / "big.npz")
+
+
+def test_class_lists_are_read_one_way_everywhere(tmp_path):
+    from icm3d_cli.io.class_list import read_class_list
+
+    (tmp_path / "a.txt").write_text("\ufeffchair  # seats\n\n# furniture\ntable\n", encoding="utf-8")
+    assert read_class_list(tmp_path / "a.txt") == ["chair", "table"]
+    (tmp_path / "b.txt").write_bytes("Stühle\n".encode("latin-1"))
+    with pytest.raises(InputError, match="not UTF-8"):
+        read_class_list(tmp_path / "b.txt")
+    (tmp_path / "c.txt").write_text("chair\nchair\n")
+    with pytest.raises(InputError, match="names chair twice"):
+        read_class_list(tmp_path / "c.txt")

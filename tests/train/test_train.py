@@ -113,8 +113,8 @@ def test_a_model_trained_with_normals_segments_a_scan(tmp_path, monkeypatch):
 
 def test_resume_keeps_the_runs_own_config_and_refuses_another_network(tmp_path):
     """--resume with --set changes those keys of the run's config.toml (it fell back to the
-    defaults: another network, another dataset); -c is refused, and settings that give another
-    network are a usage error that leaves the run's config.toml as it was."""
+    defaults: another network, another dataset); a -c is set aside (warned), and settings that
+    give another network are a usage error that leaves the run's config.toml as it was."""
     run = tmp_path / "run"
     start = ["--quiet", "train", "-o", str(run), "--set", "validation.every=0"]
     assert runner.invoke(app, [*start, "-c", str(TINY), "--steps", "1", "--set", "optim.lr=0.0005"]).exit_code == 0
@@ -122,11 +122,13 @@ def test_resume_keeps_the_runs_own_config_and_refuses_another_network(tmp_path):
     assert resumed.exit_code == 0, resumed.stderr
     cfg = resolve_config(run / "config.toml", [])
     assert cfg.optim.lr == 0.0005 and cfg.optim.steps == 2 and cfg.model.points_per_block == 1024
-    other = runner.invoke(app, [*start, "--resume", "--steps", "3", "-c", str(TINY)])
-    assert other.exit_code == 2 and "drop -c" in other.stderr
+    other = runner.invoke(app, ["train", "-o", str(run), "--set", "validation.every=0", "--resume", "--steps", "3",
+                                "-c", str(REPO / "configs" / "indoor-synthetic.toml")])  # the same command with -c
+    assert other.exit_code == 0 and "-c" in other.stderr and "is not read" in other.stderr
+    assert resolve_config(run / "config.toml", []).model.points_per_block == 1024
     before = (run / "config.toml").read_bytes()
-    reshaped = runner.invoke(app, [*start, "--resume", "--steps", "3", "--set", "model.num_cubes=7"])
-    assert reshaped.exit_code == 2 and "does not fit the model settings given" in reshaped.stderr
+    reshaped = runner.invoke(app, [*start, "--resume", "--steps", "4", "--set", "model.num_cubes=7"])
+    assert reshaped.exit_code == 2 and "does not fit the settings given" in reshaped.stderr
     assert (run / "config.toml").read_bytes() == before
 
 

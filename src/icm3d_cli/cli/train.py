@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from icm3d_cli.cli.console import info, report_errors, settings, stderr
+from icm3d_cli.cli.console import info, report_errors, settings, stderr, warn
 
 
 def train(
@@ -60,15 +60,13 @@ def train(
             sets.append(f"run.init_from={json.dumps(init)}")
         if workers is not None:
             sets.append(f"run.workers={workers}")
-        from icm3d_cli.pipeline.checkpoints import find_checkpoint
+        if resume:
+            from icm3d_cli.pipeline.checkpoints import resume_config
 
-        own = out / "config.toml"
-        if resume and own.exists() and find_checkpoint(out / "checkpoints" / "last") is not None:
-            # the run's own settings; --set and the options above change keys of it
-            if config is not None and Path(config).resolve() != own.resolve():
-                raise UsageError(f"--resume continues {out} with its own config.toml: drop -c {config} "
-                                 "(change single keys with --set)")
-            config = str(own)
+            config, set_aside = resume_config(out, config)
+            if set_aside:
+                warn(f"--resume continues {out} with its own config.toml: -c {set_aside} is not read "
+                     "(change single keys with --set)")
         cfg = resolve_config(config, sets)
         if epochs is not None:
             from icm3d_cli.data.datasets import open_dataset

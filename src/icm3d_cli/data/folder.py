@@ -25,13 +25,13 @@ import numpy as np
 
 from icm3d_cli.data.scannet import room_of as scannet_room_of
 from icm3d_cli.errors import InputError
+from icm3d_cli.io.class_list import CLASS_LIST_NAME, read_class_list
 from icm3d_cli.pipeline.batch import is_own_output
 from icm3d_cli.scan import Scan
 
 log = logging.getLogger("icm3d")
 
 SUFFIXES = (".ply", ".npz", ".pcd", ".las", ".laz")
-CLASS_FILE = "classes.txt"
 
 
 def scan_files(folder: Path) -> list[Path]:
@@ -52,19 +52,6 @@ def room_of(folder: Path, path: Path) -> str:
     return scannet_room_of(path.stem)
 
 
-def read_class_file(path: Path) -> list[str]:
-    names = []
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            names.append(line)
-    if not names:
-        raise InputError("lists no class names", path)
-    if len(set(names)) != len(names):
-        raise InputError("lists a class name twice", path)
-    return names
-
-
 def _read(path: Path) -> Scan:
     from icm3d_cli.io import read_scan  # lazily: io pulls in plyfile and friends
 
@@ -72,13 +59,13 @@ def _read(path: Path) -> Scan:
 
 
 def class_names(folder: Path, files: list[Path]) -> list[str]:
-    if (folder / CLASS_FILE).is_file():
-        return read_class_file(folder / CLASS_FILE)
+    if (folder / CLASS_LIST_NAME).is_file():
+        return read_class_list(folder / CLASS_LIST_NAME)
     if files:
         names = _read(files[0]).class_names
         if names:
             return list(names)
-    raise InputError(f"no {CLASS_FILE} (one class name per line) and the files carry no class names", folder)
+    raise InputError(f"no {CLASS_LIST_NAME} (one class name per line) and the files carry no class names", folder)
 
 
 def load_labelled(path: Path, names: list[str]) -> Scan:

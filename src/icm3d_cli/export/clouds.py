@@ -70,6 +70,7 @@ import numpy as np
 
 from icm3d_cli.errors import InputError, UsageError
 from icm3d_cli.io.atomic import atomic_path, check_writable, write_bytes_atomic
+from icm3d_cli.io.class_list import read_class_list
 from icm3d_cli.scan import Scan, Segmentation
 
 log = logging.getLogger("icm3d")
@@ -153,13 +154,6 @@ def base_name(path: Path) -> str:
     return name.split(".icm3d.")[0] if ".icm3d." in name else path.stem
 
 
-def read_class_list(path: Path) -> list[str]:
-    try:
-        return [line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-    except OSError as e:
-        raise InputError(f"cannot read the class list ({e.strerror or e})", path) from None
-
-
 def load_labelled(path: Path, classes: list[str] | None = None, fields: str | None = None) -> Labelled:
     """Read a labelled cloud; a file without instance labels is an input error."""
     from icm3d_cli.io import read_scan
@@ -168,9 +162,12 @@ def load_labelled(path: Path, classes: list[str] | None = None, fields: str | No
     if scan.instance is None:
         raise InputError("has no instance labels (an 'instance' field; name another with --fields instance=NAME)", path)
     semantic = scan.semantic if scan.semantic is not None else np.full(scan.num_points, -1, np.int32)
-    # segment's score belongs to its own `instance` field: labels read from another (--fields
-    # instance=gt_instance: the ground truth beside the predictions) are unscored
-    predicted = scan.field_sources.get("instance", "instance") == "instance"
+    # a file's score belongs to the instance field read by default: labels named with --fields
+    # (instance=gt_instance: the ground truth beside segment's predictions) are unscored
+    from icm3d_cli.io.fields import FieldMap
+
+    named = FieldMap.parse(fields).instance
+    predicted = named is None or named.lower() == "instance"
     score = scan.extra.get("score")
     scored = predicted and score is not None and score.ndim == 1
     score = score.astype(np.float32) if scored else np.zeros(scan.num_points, np.float32)
@@ -443,8 +440,9 @@ def write_scannet(cloud: Labelled, out: Path, overwrite: bool, label_map: Mappin
         score = cloud.instance_score(inst, mask)  # unscored labels (ground truth): all equally sure
         lines.append(f"{mask_name} {ids[cls]} {1.0 if score is None else score:.6f}")
     write_bytes_atomic(main, ("\n".join(lines) + "\n" if lines else "").encode(), overwrite=True)
-    remove_stale(out / "pred_mask", re.compile(re.escape(name) + r"_\d+\.txt"),
-                 {line.split()[0].removeprefix("pred_mask/") for line in lines})
+    if overwrite:  # an earlier export's masks of instances no longer there
+        remove_stale(out / "pred_mask", re.compile(re.escape(name) + r"_\d+\.txt"),
+                     {line.split()[0].removeprefix("pred_mask/") for line in lines})
     if left_out:
         detail = ", ".join(f"{what} {n}" for what, n in sorted(left_out.items(), key=lambda item: (-item[1], item[0])))
         log.warning("%s: %d of %d instances left out, their class is none of ScanNet's 18 benchmark classes (%s); "

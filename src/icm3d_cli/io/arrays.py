@@ -1,6 +1,8 @@
 """NumPy files.
 
-- NPY: an ``(N, k)`` array, or an organised ``(H, W, k)`` one (kept as ``Scan.organised``). Columns 0-2 are x, y, z; with k >= 6, columns 3-5 are r, g, b if
+- NPY: an ``(N, k)`` array, or an organised ``(H, W, k)`` one (kept as ``Scan.organised``); more
+  columns than rows (and more than 16) is refused as transposed. Columns 0-2 are x, y, z; with
+  k >= 6, columns 3-5 are nx, ny, nz if they are unit vectors, else r, g, b if
   their values can be colours (0-255 or 0-1; else ``c3``-``c5``, with a warning); further
   columns are kept as ``c6``, ``c7``, ... and become labels with
   ``--fields instance=7,semantic=6``.

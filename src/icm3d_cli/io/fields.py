@@ -140,8 +140,9 @@ def _resolve_override(columns: Mapping[str, np.ndarray], name: str, kind: str, p
     others = ", ".join(columns) or "none besides the coordinates and colours"
     hint = ""
     if name.isdigit() and int(name) < 6:  # an unnamed table's first columns are not label fields
-        hint = ("; in a table without a header, columns 0-2 are x y z and 3-5 are read as colours when "
-                "their values fit 0-255, so name a later column, or give the file a header")
+        hint = ("; in a table without a header, columns 0-2 are x y z and 3-5 are read as normals when they are "
+                "unit vectors, else as colours when their values fit 0-255, so name a later column, or give the "
+                "file a header")
     raise InputError(f"--fields {kind}={name}: no such field (other fields: {others}){hint}", path)
 
 
@@ -187,6 +188,9 @@ def to_int32_labels(values: np.ndarray, name: str, path: Path | None) -> np.ndar
             raise InputError(f"label field {name!r} holds non-integer values", path)
         return values.astype(np.int32)
     raise InputError(f"label field {name!r} has unsupported type {values.dtype}", path)
+
+
+_MIXED_IDS_WARNED: set[str] = set()
 
 
 def scan_from_columns(
@@ -235,10 +239,11 @@ def scan_from_columns(
             labels[kind] = to_int32_labels(columns.pop(name), name, path)
             sources[kind] = name
     ids = labels.get("instance")
-    if ids is not None and ids.size and ids.min() == -1 and (ids == 0).any():
-        log.warning("%s: instance field %r holds both -1 and 0, which icm3d both reads as no instance (0 = none, "
-                    "1..K objects); if 0 is an object here (-1 = none, as ASIS-style tools number them), add 1 to "
-                    "its ids first", path or "input", sources["instance"])
+    if ids is not None and ids.size and ids.min() == -1 and (ids == 0).any() and str(path) not in _MIXED_IDS_WARNED:
+        _MIXED_IDS_WARNED.add(str(path))  # once a file: training reads its scans again and again
+        log.warning("%s: instance field %r holds both -1 and 0, both read as no instance (icm3d: 0 = none, 1..K "
+                    "objects); if 0 is an object here (ASIS-style files number objects from 0, -1 = none), add 1 "
+                    "to every id first", path or "input", sources["instance"])
 
     bad = int((~np.isfinite(xyz).all(axis=1)).sum())
     if bad:

@@ -279,9 +279,8 @@ def write_pcd(path: Path, columns: dict[str, np.ndarray], ascii: bool = False,
     out = pcd_layout(columns)
     n = len(out["x"])
     if out["x"].dtype.itemsize > 4:
-        log.warning("%s: its coordinates are written as doubles, as the source holds them, which PCL's point types "
-                    "and Open3D's legacy reader read as zeros (open3d.t.io reads them; export --to pcd writes "
-                    "float32 where that keeps the points within 0.1 mm)", (target or path).name)
+        log.warning("%s: its coordinates are written as doubles (the precision they were read in), which PCL's point "
+                    "types and Open3D's legacy reader read as zeros; open3d.t.io reads them", (target or path).name)
     width, height = organised if organised and organised[0] * organised[1] == n else (n, 1)
     types = [_pcd_type(v) for v in out.values()]
     header = "\n".join([

@@ -1,11 +1,12 @@
 """Delimited text: TXT / XYZ / PTS / CSV, whitespace- or comma-separated columns.
 
 An optional header line names the columns (``x,y,z,red,green,blue,instance``; ``//X Y Z`` and
-``# x y z`` as other tools write them). Without one, columns are x, y, z, then r, g, b when there
-are at least six whose values can be colours (S3DIS's ``x y z r g b``), then ``c6``, ``c7``, ...
-(use ``--fields``); a ``.pts`` file of 4 or 7 columns is Leica's ``x y z intensity [r g b]``. A
+``# x y z`` as other tools write them). Without one, columns are x, y, z, then nx, ny, nz when
+the next three are unit vectors in every row, else r, g, b when there are at least six whose
+values can be colours (S3DIS's ``x y z r g b``), then ``c6``, ``c7``, ... (use ``--fields``)
+(:func:`~icm3d_cli.io.fields.unnamed_columns`); a ``.pts`` file of 4 or 7 columns is Leica's ``x y z intensity [r g b]``. A
 first line holding a single integer (a point count, as in PTS files) is skipped. Coordinates are read as
-float64: text carries any precision.
+float64: text carries any precision. UTF-8, with or without a byte-order mark.
 """
 
 from __future__ import annotations

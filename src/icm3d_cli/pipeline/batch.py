@@ -8,9 +8,9 @@ from pathlib import Path
 
 from icm3d_cli.errors import InputError
 from icm3d_cli.io import is_point_cloud
+from icm3d_cli.io.class_list import CLASS_LIST_NAME
 
 OUTPUT_MARKER = ".icm3d."
-CLASS_LIST_NAME = "classes.txt"  # a folder's class list (data.folder), not a point cloud
 
 
 def is_own_output(path: Path) -> bool:

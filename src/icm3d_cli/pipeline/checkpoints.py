@@ -74,6 +74,18 @@ def find_checkpoint(folder: Path) -> Path | None:
     return None
 
 
+def resume_config(run_dir: Path, config: str | None) -> tuple[str | None, str | None]:
+    """``(config to read, -c set aside)`` for ``--resume`` of ``run_dir``: the run's own
+    ``config.toml`` once the run holds a checkpoint (``--set`` and the options then change keys
+    of it; a ``-c`` other than that file is set aside, so a resume never switches data or
+    network), else ``config`` as given (the resume then says there is no checkpoint)."""
+    own = run_dir / "config.toml"
+    if not own.is_file() or find_checkpoint(run_dir / "checkpoints" / "last") is None:
+        return config, None
+    other = config is not None and Path(config).resolve() != own.resolve()
+    return str(own), config if other else None
+
+
 def load_training_state(folder: Path, network: torch.nn.Module, optimizer: torch.optim.Optimizer) -> dict[str, Any]:
     """Load weights and optimizer state into the given objects; return the trainer record."""
     from icm3d_cli.model.checkpoint import load_model
@@ -87,9 +99,9 @@ def load_training_state(folder: Path, network: torch.nn.Module, optimizer: torch
     except RuntimeError as e:  # the config's model settings give another network than the run's
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]
         first = lines[1] if len(lines) > 1 else lines[0] if lines else ""
-        raise UsageError(f"--resume: the network in {found} does not fit the model settings given ({first.rstrip('.')}); "
-                         f"a resumed run keeps the model it began with: leave model keys out of --set, or start a "
-                         f"new run from it with --init {found}") from None
+        raise UsageError(f"--resume: the network in {found} does not fit the settings given ({first.rstrip('.')}); "
+                         f"a resumed run keeps the network it began with: leave model keys out of --set, and --data "
+                         f"with other classes, or start a new run from it with --init {found}") from None
     trainer = json.loads((found / TRAINER_FILE).read_text(encoding="utf-8"))
     _restore_optimizer(optimizer, load_file(str(found / OPTIMIZER_FILE)), trainer.pop("optimizer"))
     return trainer

@@ -12,14 +12,15 @@ predictions never name are added to the evaluated ones (they score as found by n
 from __future__ import annotations
 
 import json
+import logging
+import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
-import logging
-
 from icm3d_cli.errors import InputError, UsageError
-from icm3d_cli.pipeline.batch import CLASS_LIST_NAME, OUTPUT_MARKER, expand_inputs
+from icm3d_cli.io.class_list import CLASS_LIST_NAME, read_class_list
+from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
 
 log = logging.getLogger("icm3d")
 
@@ -86,17 +87,6 @@ def pair_files(predictions: Sequence[Path], ground_truth: Sequence[Path]) -> lis
     return [(by_key[k], gt_by_key[k]) for k in gt_by_key]
 
 
-def read_class_list(path: Path) -> list[str]:
-    """One class name per line (blank lines and ``#`` comments skipped)."""
-    if not path.is_file():
-        raise InputError("no such class list", path)
-    names = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines()]
-    names = [n for n in names if n and not n.startswith("#")]
-    if not names:
-        raise InputError("the class list is empty", path)
-    return names
-
-
 def summary_path(prediction: Path) -> Path:
     return prediction.with_name(scan_key(prediction, prediction=True) + OUTPUT_MARKER + "json")
 
@@ -144,61 +134,74 @@ def resolve_classes(pairs: Sequence[tuple[Path, Path]], classes_file: Path | Non
 
 
 def ground_truth_class_lists(pairs: Sequence[tuple[Path, Path]]) -> dict[Path, list[str]]:
-    """The class list beside each ground-truth file that has one (``classes.txt`` in its folder)."""
+    """The ground truth's own class list, for each ground-truth file that has one: an NPZ's
+    ``class_names`` (read alone, not the points), else the ``classes.txt`` in its folder."""
     lists: dict[Path, list[str] | None] = {}
     out: dict[Path, list[str]] = {}
     for _, gt in pairs:
-        path = gt.parent / CLASS_LIST_NAME
-        if path not in lists:
-            lists[path] = read_class_list(path) if path.is_file() else None
-        if lists[path] is not None:
-            out[gt] = lists[path]
+        own = npz_class_names(gt)
+        if own is None:
+            path = gt.parent / CLASS_LIST_NAME
+            if path not in lists:
+                lists[path] = read_class_list(path) if path.is_file() else None
+            own = lists[path]
+        if own is not None:
+            out[gt] = own
     return out
+
+
+def npz_class_names(path: Path) -> list[str] | None:
+    """An NPZ's ``class_names`` array (what ``icm3d export --to npz`` writes), if it has one."""
+    if path.suffix.lower() != ".npz":
+        return None
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return [str(n) for n in archive["class_names"].tolist()] if "class_names" in archive.files else None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return None  # reading the scan itself reports what is wrong with the file
 
 
 def with_ground_truth_classes(names: list[str], gt_lists: dict[Path, list[str]]) -> list[str]:
     """``names`` and then the ground truth's classes it lacks (warned: nothing predicts them, so
     they score 0 where they hold instances, and the class-agnostic figures count them)."""
     extra = list(dict.fromkeys(n for gt_names in gt_lists.values() for n in gt_names if n not in names))
-    differ = sorted({str(p.parent / CLASS_LIST_NAME) for p, gt_names in gt_lists.items() if gt_names != names[:len(gt_names)]})
+    differ = sorted({str(p.parent) for p, gt_names in gt_lists.items() if gt_names != names[:len(gt_names)]})
     if differ:
-        log.warning("the ground truth's class list (%s) differs from the predictions': classes matched by name%s",
+        log.warning("the ground truth's class list (in %s) differs from the predictions': classes matched by name%s",
                     ", ".join(differ), f"; {', '.join(extra)} none of the predictions' classes" if extra else "")
     return names + extra
 
 
-def ground_truth_lut(gt_names: Sequence[str], names: Sequence[str]):
-    """Ground-truth class id -> evaluated class id (by name), with a last entry for the ids the
-    ground truth's list does not hold (-1: unknown)."""
+def classes_by_name(ids, own: Sequence[str], names: Sequence[str]):
+    """Class ids of the list ``own`` as ids of ``names`` (by name; -1 where ``names`` lacks the
+    class, and for ids outside ``own``: unknown). Pure."""
     import numpy as np
 
-    lut = np.full(len(gt_names) + 1, -1, np.int64)
-    for k, name in enumerate(gt_names):
+    lut = np.full(len(own) + 1, -1, np.int64)
+    for k, name in enumerate(own):
         lut[k] = names.index(name) if name in names else -1
-    return lut
+    ids = np.asarray(ids, np.int64)
+    return lut[np.where((ids >= 0) & (ids < len(own)), ids, len(own))].astype(np.int32)
 
 
 def load_pair(prediction: Path, ground_truth: Path, gt_fields: str | None = None,
               names: Sequence[str] | None = None, gt_names: Sequence[str] | None = None):
     """Read one pair into an :class:`~icm3d_cli.metrics.inputs.EvalScan`; the ground truth's
-    class ids are moved onto ``names`` by name where it has a class list of its own (``gt_names``,
-    else an NPZ's ``class_names``)."""
-    import numpy as np
-
+    class ids are moved onto ``names`` by name where it has a class list of its own
+    (``gt_names``: :func:`ground_truth_class_lists`)."""
     from icm3d_cli.io import read_scan
     from icm3d_cli.metrics.inputs import EvalScan
 
     pred = read_scan(prediction)
     gt = read_scan(ground_truth, fields=gt_fields)
-    own = gt_names if gt_names is not None else gt.class_names
-    if names is not None and own and list(own) != list(names[:len(own)]) and gt.semantic is not None:
-        missing = sorted(set(own) - set(names))
-        if missing:  # an NPZ's classes (the classes.txt ones are added to the evaluated list)
-            raise InputError(f"its classes {', '.join(missing)} are none of the evaluated ones "
-                             "(give --classes a list that holds them)", ground_truth)
-        lut = ground_truth_lut(own, names)
-        ids = gt.semantic.astype(np.int64)
-        gt.semantic = lut[np.where((ids >= 0) & (ids < len(own)), ids, len(own))].astype(np.int32)
+    if names is not None and gt_names and list(gt_names) != list(names[:len(gt_names)]) and gt.semantic is not None:
+        outside = int(((gt.semantic < -1) | (gt.semantic >= len(gt_names))).sum())
+        if outside:
+            raise InputError(f"{outside} ground-truth points have class ids beyond its class list's "
+                             f"{len(gt_names)} classes", ground_truth)
+        gt.semantic = classes_by_name(gt.semantic, gt_names, names)
     if pred.instance is None or pred.semantic is None:
         raise InputError("prediction has no instance/semantic fields", prediction)
     if gt.instance is None or gt.semantic is None:
