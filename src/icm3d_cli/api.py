@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from icm3d_cli.errors import InputError
+from icm3d_cli.errors import InputError, UsageError
 from icm3d_cli.pipeline.block_workers import BlockWorkers
 from icm3d_cli.pipeline.models import DEFAULT_MODEL, Model, open_model, resolve_model
 from icm3d_cli.pipeline.segment import SegmentOptions, scan_warnings, segment_scan
@@ -48,10 +48,17 @@ def load_model(name_or_path: str | os.PathLike[str] = DEFAULT_MODEL, device: str
     return open_model(name_or_path, device, precision)
 
 
+def _paths(inputs: Sequence[str | os.PathLike[str]] | str | os.PathLike[str]) -> list[str | os.PathLike[str]]:
+    """One input (a file, folder or glob) as a list of one: a string is no list of names."""
+    return [inputs] if isinstance(inputs, (str, os.PathLike)) else list(inputs)
+
+
 def _model(model: Model | str | os.PathLike[str]) -> Model:
     """``model`` itself, or the model of a name/path loaded once per process (CPU, fp32)."""
     if isinstance(model, Model):
         return model
+    if not isinstance(model, (str, os.PathLike)):
+        raise UsageError(f"model must be a Model (api.load_model), a shipped model name or a folder, got {type(model).__name__}")
     key = (str(resolve_model(model).resolve()), "cpu", "fp32")
     if key not in _CACHE:
         _CACHE[key] = open_model(key[0])
@@ -66,6 +73,8 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
     from icm3d_cli.io.fields import to_uint8_colours
 
     xyz = np.asarray(xyz)
+    if np.iscomplexobj(xyz):
+        raise InputError(f"xyz must hold real numbers, got dtype {xyz.dtype}")
     if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
         raise InputError(f"xyz must be a non-empty numeric (N, 3) array, got shape {xyz.shape}")
     if not np.issubdtype(xyz.dtype, np.number) or np.issubdtype(xyz.dtype, np.bool_):
@@ -77,6 +86,8 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None = None, model: Model | str |
         rgb = np.asarray(rgb)
         if rgb.shape != xyz.shape:
             raise InputError(f"rgb must be (N, 3) like xyz {xyz.shape}, got {rgb.shape}")
+        if not (np.issubdtype(rgb.dtype, np.integer) or np.issubdtype(rgb.dtype, np.floating)):
+            raise InputError(f"rgb must hold numbers (uint8, 16-bit or 0-1 floats), got dtype {rgb.dtype}")
         colours = to_uint8_colours(rgb)
     return segment_scan_object(Scan(xyz=xyz, rgb=colours), model, workers, **options)
 
@@ -87,6 +98,9 @@ def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFA
     ``icm3d`` logger) the warnings ``icm3d segment`` prints: units that do not look like metres,
     a model for another scale of scene, coordinates stored too coarsely."""
     settings = SegmentOptions.from_options(**options)  # before the model loads: a typo fails at once
+    if workers is not None and not isinstance(workers, BlockWorkers):
+        raise UsageError(f"workers must be an api.BlockWorkers (with api.BlockWorkers(model, 1) as helpers: ...), "
+                         f"got {type(workers).__name__}")
     loaded = _model(model)
     for message in scan_warnings(scan.xyz, loaded, settings, scan.organised, scan.units, scan.rgb is not None):
         log.warning("%s: %s", scan.source or "scan", message)
@@ -94,20 +108,21 @@ def segment_scan_object(scan: Scan, model: Model | str | os.PathLike[str] = DEFA
     return segmentation
 
 
-def segment_files(inputs: Sequence[str | Path], model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
+def segment_files(inputs: Sequence[str | Path] | str | Path, model: Model | str | os.PathLike[str] = DEFAULT_MODEL,
                   options: SegmentOptions | None = None, batch: BatchOptions | None = None,
                   reporter: Reporter | None = None, workers: BlockWorkers | None = None) -> BatchResult:
     """What ``icm3d segment`` does: every input file, folder or glob to ``X.icm3d.ply`` +
     ``X.icm3d.json`` (+ ``.png``), a failed file recorded and skipped; see
     :mod:`icm3d_cli.pipeline.segment_batch`."""
-    return run_batch(inputs, _model(model), options or SegmentOptions(), batch or BatchOptions(), reporter, workers)
+    return run_batch(_paths(inputs), _model(model), options or SegmentOptions(), batch or BatchOptions(), reporter, workers)
 
 
-def export_clouds(inputs: Sequence[str | Path], to: str, out_dir: str | Path | None = None, **kwargs: Any) -> list[Path]:
+def export_clouds(inputs: Sequence[str | Path] | str | Path, to: str, out_dir: str | Path | None = None,
+                  **kwargs: Any) -> list[Path]:
     """Labelled clouds to another tool's format; see :mod:`icm3d_cli.export.clouds`."""
     from icm3d_cli.export.clouds import export_files
 
-    return export_files(inputs, to, None if out_dir is None else Path(out_dir), **kwargs)
+    return export_files(_paths(inputs), to, None if out_dir is None else Path(out_dir), **kwargs)
 
 
 def export_network(model: Model | str | os.PathLike[str], to: str, path: str | Path, **kwargs: Any) -> dict[str, Any]:

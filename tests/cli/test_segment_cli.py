@@ -519,3 +519,57 @@ def test_sigterm_stops_a_parallel_batch_at_once_and_leaves_no_process(tmp_path, 
         assert (out / name).is_file() == (row["status"] == "ok"), row
         if row["status"] == "ok":
             assert read_scan(out / name).num_points > 0
+
+
+def test_format_reruns_of_another_model_strides_and_hidden_folders(tmp_path):
+    """--format reads a file without a suffix; a rerun with another model or settings says its
+    outputs are the earlier run's (it skipped them silently); a stride too small for the scan is
+    the option's fault (exit 2), one larger than the block is refused before any file; --recursive
+    leaves hidden folders alone."""
+    import shutil
+
+    src = scan_file(tmp_path / "room.ply")
+    shutil.copy(src, tmp_path / "noext")
+    first = run("--threads", "1", "segment", tmp_path / "noext", "--format", "ply", "-o", tmp_path / "o",
+                "--block-workers", "0")
+    assert first.exit_code == 0, first.stderr
+    again = run("segment", tmp_path / "noext", "--format", "ply", "-o", tmp_path / "o", "-m", "scannet-dev")
+    assert again.exit_code == 0 and "its outputs were made with another model (indoor-synthetic)" in again.stderr
+    same = run("segment", tmp_path / "noext", "--format", "ply", "-o", tmp_path / "o")
+    assert same.exit_code == 0 and "made with" not in same.stderr and "skipped" in same.stderr
+    tiny = run("segment", src, "--stride", "0.0005", "-o", tmp_path / "t")
+    assert tiny.exit_code == 2 and "--stride 0.0005 m" in tiny.stderr and "units" not in tiny.stderr
+    wide = run("segment", src, "--stride", "2", "-o", tmp_path / "w")
+    assert wide.exit_code == 2 and "larger than the block size" in wide.stderr and not (tmp_path / "w").exists()
+    nested = tmp_path / "tree"
+    (nested / ".hidden").mkdir(parents=True)
+    shutil.copy(src, nested / ".hidden" / "h.ply")
+    from icm3d_cli.pipeline.batch import expand_inputs
+
+    assert expand_inputs([nested], recursive=True) == []
+
+
+def test_the_api_takes_one_path_a_direction_as_numbers_and_names_misplaced_options(tmp_path):
+    from icm3d_cli import api
+    from icm3d_cli.errors import InputError, ModelError, UsageError
+    from icm3d_cli.pipeline.segment import SegmentOptions
+    from icm3d_cli.pipeline.segment_batch import BatchOptions
+
+    src = scan_file(tmp_path / "room.ply")
+    result = api.segment_files(str(src), batch=BatchOptions(out_dir=str(tmp_path / "o")))  # one path, strings
+    assert [r.status for r in result.results] == ["ok"] and (tmp_path / "o" / "room.icm3d.ply").is_file()
+    assert api.export_clouds(str(tmp_path / "o" / "room.icm3d.ply"), "npz", tmp_path / "e")[0].name == "room.npz"
+    assert SegmentOptions.from_options(up=(0, -1, 0)).up == "0.0,-1.0,0.0"
+    xyz = np.random.default_rng(0).random((500, 3))
+    with pytest.raises(UsageError, match="precision is an option of api.load_model"):
+        api.segment(xyz, precision="bf16")
+    with pytest.raises(UsageError, match="workers must be an api.BlockWorkers"):
+        api.segment(xyz, workers=2)
+    with pytest.raises(UsageError, match="use auto, cpu, cuda or cuda:N"):
+        api.load_model(device="gpu")
+    with pytest.raises(ModelError, match="is a file: give the model folder"):
+        api.load_model(str(Path(api.load_model().folder) / "config.json"))
+    with pytest.raises(InputError, match="real numbers"):
+        api.segment(xyz.astype(complex))
+    with pytest.raises(InputError, match="rgb must hold numbers"):
+        api.segment(xyz, np.full((500, 3), "a"))

@@ -50,6 +50,8 @@ class RichReporter:
             stderr.print(f"error: {result.error}", style="red", markup=False)
             if settings.verbose and result.traceback:
                 stderr.print(result.traceback, markup=False)
+        elif result.status == "skipped" and result.warnings:  # made with another model or settings
+            warn(f"skipped {job.input} ({job.ply.name} exists): {result.warnings[0]}")
         elif result.status == "skipped":
             info(f"skipped {job.input} ({job.ply.name} exists; --overwrite redoes it)")
         else:
@@ -75,7 +77,7 @@ def segment(
     nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's: 0.2 for indoor-synthetic, 0.3 for scannet-dev).")] = None,
     min_points: Annotated[int | None, typer.Option("--min-points", help="Drop block instances of fewer network points (voxels) (default: the model's).")] = None,
     scan_min_points: Annotated[int | None, typer.Option("--scan-min-points", help="Drop merged instances of fewer network points (voxels); 0: --min-points (default: the model's, 100 for indoor-synthetic).")] = None,
-    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models).")] = None,
+    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models, scaled with --block-size).")] = None,
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,
@@ -85,6 +87,7 @@ def segment(
     scale: Annotated[float, typer.Option("--scale", help="Multiply coordinates by this to get metres (0.001 for millimetres); outputs keep the input's coordinates.")] = 1.0,
     up: Annotated[str, typer.Option("--up", help="The file's up: z, -y for a level depth camera's frame (x right, y down, z forward), y, x, -x, -z, or a direction X,Y,Z in the file's coordinates (a tilted camera's up, from its pose). Outputs keep the input's coordinates.")] = "z",
     fields: Annotated[str | None, typer.Option("--fields", help="Label fields of the input: instance=NAME,semantic=NAME.")] = None,
+    fmt: Annotated[str | None, typer.Option("--format", help="Read every input as this format (ply, pcd, npy, npz, txt, las, e57) instead of by suffix.")] = None,
 ) -> None:
     """Segment scans into object instances.
 
@@ -110,7 +113,7 @@ def segment(
                                  min_points=min_points, scan_min_points=scan_min_points, voxel_size=voxel_size, scale=scale, up=up)
         batch = BatchOptions(out_dir=out_dir, recursive=recursive, overwrite=overwrite, preview=preview,
                              color_by=color_by.lower(), fields=fields, workers=workers, threads=settings.threads,
-                             block_workers=block_workers or 0)
+                             block_workers=block_workers or 0, fmt=fmt)
         jobs = plan_jobs(inputs, out_dir, recursive, preview)  # input errors before the model loads
         result = _run(inputs, jobs, folder, options, batch, block_workers, device or settings.device, precision)
         failed = result.failed

@@ -20,7 +20,7 @@ def is_own_output(path: Path) -> bool:
 
 def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False, include_outputs: bool = False) -> list[Path]:
     """Files as given (any suffix: the reader judges them), folders expanded to the point-cloud
-    files they hold (sorted; subfolders with ``recursive``; hidden files, ``classes.txt`` and,
+    files they hold (sorted; subfolders with ``recursive``; hidden files and folders, ``classes.txt`` and,
     unless ``include_outputs``, icm3d outputs skipped), globs expanded. A name that matches
     nothing raises :class:`InputError`."""
     found: list[Path] = []
@@ -39,7 +39,7 @@ def expand_inputs(inputs: Sequence[str | Path], recursive: bool = False, include
                 found.extend(
                     p for p in sorted(path.glob(pattern))
                     if p.is_file() and is_point_cloud(p) and (include_outputs or not is_own_output(p))
-                    and not p.name.startswith(".")
+                    and not any(part.startswith(".") for part in p.relative_to(path).parts)  # hidden files, folders
                     and p.name != CLASS_LIST_NAME
                 )
             else:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -42,6 +43,8 @@ def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> P
     direct = Path(text).expanduser()
     if direct.is_dir():
         return direct
+    if direct.is_file():  # model.safetensors or config.json: the folder is the model
+        raise ModelError(f"{text!r} is a file: give the model folder that holds it ({direct.parent})")
     roots = [Path(p) for p in os.environ.get(MODELS_ENV, "").split(os.pathsep) if p] + [shipped_models_dir()]
     path_like = "/" in text or os.sep in text  # a path, typed with either separator on Windows
     if not path_like:
@@ -59,11 +62,14 @@ def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> P
 
 
 def resolve_device(device: str) -> "torch.device":
+    """``auto`` -> CUDA when available, else CPU; a CUDA device that is not there, or a name that
+    is none of auto, cpu, cuda, cuda:N, is a usage error."""
     import torch
 
-    """``auto`` -> CUDA when available, else CPU; a CUDA device that is not there is a usage error."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device != "cpu" and not re.fullmatch(r"cuda(:\d+)?", str(device)):
+        raise UsageError(f"--device {device!r}: use auto, cpu, cuda or cuda:N")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise UsageError(f"--device {device}: CUDA is not available here (use cpu or auto)")
     return torch.device(device)

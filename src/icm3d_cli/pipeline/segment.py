@@ -82,7 +82,12 @@ class SegmentOptions:
         known = [f.name for f in fields(cls)]
         unknown = sorted(set(options) - set(known))
         if unknown:
-            raise UsageError(f"unknown segment option {unknown[0]!r}; the options are: {', '.join(known)}")
+            elsewhere = {"precision": "api.load_model", "device": "api.load_model", "color_by": "BatchOptions"}
+            where = f" ({unknown[0]} is an option of {elsewhere[unknown[0]]})" if unknown[0] in elsewhere else ""
+            raise UsageError(f"unknown segment option {unknown[0]!r}{where}; the options are: {', '.join(known)}")
+        up = options.get("up")
+        if up is not None and not isinstance(up, str) and np.ndim(up) == 1:  # (0, -1, 0): a direction
+            options["up"] = ",".join(repr(float(v)) for v in np.asarray(up, dtype=np.float64))
         return cls(**options)
 
     def __post_init__(self) -> None:
@@ -320,10 +325,10 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
         return None
     extent = np.abs(up_rotation(up)) @ extent  # across the floor, and high (an upper bound when tilted)
     widest = float(extent[:2].max())
-    size = f"{extent[0]:.1f} x {extent[1]:.1f} m"
+    size = f"{_length(extent[0])} x {_length(extent[1])} m"
     blocks = f"{block_size:g} m blocks thinned to {voxel_size * 100:g} cm"
     if block_size >= ROOM_BLOCK and widest <= SMALL_SCAN and extent[2] <= LOW_SCAN and model_name != tabletop_model:
-        return (f"the scan is only {size} across and {extent[2]:.1f} m high, and {model_name} cuts {blocks}, made for rooms: "
+        return (f"the scan is only {size} across and {_length(extent[2])} m high, and {model_name} cuts {blocks}, made for rooms: "
                 f"for a tabletop scene try -m {tabletop_model}")
     if block_size < ROOM_BLOCK and widest > LARGE_SCAN and model_name != room_model:
         return (f"the scan spans {size} and {model_name} cuts {blocks}, made for small scenes: "
@@ -333,6 +338,12 @@ def scale_hint(xyz: np.ndarray, block_size: float, voxel_size: float, model_name
                 "scenes (ground, buildings, trees) its instances and classes mean nothing; train a model on "
                 "labelled scans of your own kind (docs/custom-data.md)")
     return None
+
+
+def _length(metres: float) -> str:
+    """A length for a message: one decimal, or two significant digits below a metre (a 1 cm scan
+    is not "0.0 x 0.0 m")."""
+    return f"{metres:.1f}" if metres >= 0.95 else f"{metres:.2g}"
 
 
 FLOAT32_STEP = 0.005  # metres: float32 coordinates this coarse or coarser are worth a warning
@@ -391,24 +402,30 @@ def camera_frame_hint(organised: tuple[int, int] | None, up: str) -> str | None:
             "level camera, or --up X,Y,Z (the up direction in the camera's coordinates, from its pose) for a tilted one")
 
 
-def check_area(xyz: np.ndarray, blocks: BlockConfig, metres: bool = False) -> None:
+def check_area(xyz: np.ndarray, blocks: BlockConfig, metres: bool = False, model_stride: float | None = None) -> None:
     """Refuse a scan whose tiling would need more than MAX_WINDOWS windows: a units mistake, or
-    (``metres``: the file declares them, and --scale agrees) a site too large for one run."""
-    def windows(extent: np.ndarray) -> float:
-        return (extent[0] / blocks.stride + 2) * (extent[1] / blocks.stride + 2)
+    (``metres``: the file declares them, and --scale agrees) a site too large for one run, or
+    (a stride below ``model_stride``, the model's) a --stride or --block-size too small for it."""
+    def windows(extent: np.ndarray, stride: float) -> float:
+        return (extent[0] / stride + 2) * (extent[1] / stride + 2)
 
     extent = xyz.max(axis=0).astype(np.float64) - xyz.min(axis=0)
-    if windows(extent) <= MAX_WINDOWS:
+    if windows(extent, blocks.stride) <= MAX_WINDOWS:
         return
+    if model_stride is not None and blocks.stride < model_stride and windows(extent, model_stride) <= MAX_WINDOWS:
+        raise UsageError(f"--stride {blocks.stride:g} m (--block-size {blocks.block_size:g} m) would tile this "
+                         f"{extent[0]:,.1f} x {extent[1]:,.1f} m scan in about {windows(extent, blocks.stride):,.0f} "
+                         f"windows, more than the {MAX_WINDOWS:,} one run takes; the model's stride is {model_stride:g} m")
+
     core = robust_extent(xyz)
-    if core is not None and windows(core) <= MAX_WINDOWS:
+    if core is not None and windows(core, blocks.stride) <= MAX_WINDOWS:
         raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m only because of a few far points: "
                          f"without its 0.1 % most outlying ones it is {core[0]:,.0f} x {core[1]:,.0f} m; "
                          "crop those points (strays or glitches), then segment it")
     if metres:
         raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, more than one run tiles in "
                          f"{blocks.block_size} m blocks: split it into tiles of a few hundred metres")
-    raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} m, too large to tile in "
+    raise InputError(f"the scan spans {extent[0]:,.0f} x {extent[1]:,.0f} units (read as metres), too large to tile in "
                      f"{blocks.block_size} m blocks; check its units (millimetres: --scale 0.001, or scale=0.001 in the API)")
 
 
@@ -475,7 +492,7 @@ def segment_scan(scan: Scan, model: Model, options: SegmentOptions = SegmentOpti
     if options.up != "z":
         local = upright(local, options.up)
         local -= local.min(axis=0)
-    check_area(local, options.block_config(model), declared_metres(scan.units, options.scale))
+    check_area(local, options.block_config(model), declared_metres(scan.units, options.scale), model.blocks.stride)
     keep, owner = voxel_thin(local, options.voxel(model))
     sub = Scan(xyz=local[keep], rgb=None if scan.rgb is None else scan.rgb[finite][keep])
     timings["thin"] = time.perf_counter() - t0

@@ -21,7 +21,7 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -79,14 +79,22 @@ class BatchOptions:
     workers: int = 1
     threads: int | None = None
     block_workers: int = 0
+    fmt: str | None = None  # read every input as this format, not by its suffix
 
     def __post_init__(self) -> None:
+        if self.out_dir is not None:
+            object.__setattr__(self, "out_dir", Path(self.out_dir))  # a string from a script
         if self.color_by not in COLOR_BY:
             raise UsageError(f"--color-by must be one of {', '.join(COLOR_BY)}, got {self.color_by!r}")
         if self.workers < 1:
             raise UsageError(f"--workers must be at least 1, got {self.workers}")
         if self.block_workers < 0:
             raise UsageError(f"--block-workers must be at least 0, got {self.block_workers}")
+        if self.fmt is not None:
+            from icm3d_cli.io.registry import FORMATS
+
+            if self.fmt.lower() not in FORMATS:
+                raise UsageError(f"--format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
 
 
 @dataclass
@@ -253,10 +261,13 @@ def coloured_scan(scan: Scan, segmentation: Segmentation, color_by: str) -> Scan
     return replace(scan, rgb=label_colours(labels), extra=extra, field_sources={k: v for k, v in scan.field_sources.items() if k != "rgb"})
 
 
-def _existing(job: Job) -> FileResult:
+def _existing(job: Job, current: Mapping[str, Any] | None = None) -> FileResult:
     """A skipped job, with its counts read back from its JSON where possible; failed (exit 2)
-    if that JSON says another input wrote the outputs (``scan.las`` done, now ``scan.laz``)."""
+    if that JSON says another input wrote the outputs (``scan.las`` done, now ``scan.laz``).
+    ``current`` (the run's model ``name``/``sha256`` and ``settings``): a JSON of another model
+    or other settings gives the skipped result a warning naming them."""
     points = instances = None
+    doc: dict = {}
     try:
         doc = json.loads(job.json.read_text(encoding="utf-8"))
         points, instances = doc.get("num_points"), doc.get("num_instances")
@@ -267,7 +278,26 @@ def _existing(job: Job) -> FileResult:
         return FileResult(job.input, job.ply, "failed", exit_code=EXIT_USAGE,
                           error=f"{job.input}: {job.ply} exists but was written for {recorded}; "
                                 "pass --overwrite or choose another -o folder")
-    return FileResult(job.input, job.ply, "skipped", points, instances)
+    result = FileResult(job.input, job.ply, "skipped", points, instances)
+    changed = outputs_made_otherwise(doc, current) if current is not None and isinstance(doc, dict) else []
+    if changed:
+        result.warnings.append(f"its outputs were made with {', '.join(changed)} than this run's; --overwrite redoes it")
+    return result
+
+
+def outputs_made_otherwise(doc: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
+    """What a summary's run did otherwise than ``current``: ``another model (NAME)``, ``other
+    settings (KEYS)``; empty when the same (or the summary does not say)."""
+    out = []
+    model = doc.get("model") if isinstance(doc.get("model"), dict) else {}
+    if model.get("sha256") and model.get("sha256") != current["sha256"]:
+        out.append(f"another model ({model.get('name')})")
+    recorded = doc.get("settings") if isinstance(doc.get("settings"), dict) else {}
+    now = json.loads(json.dumps(current["settings"]))  # as the summary holds them
+    keys = sorted(k for k in now if k in recorded and recorded[k] != now[k])
+    if keys:
+        out.append(f"other settings ({', '.join(keys)})")
+    return out
 
 
 def _unreported(job: Job, began: float) -> FileResult:
@@ -299,7 +329,7 @@ def segment_file(job: Job, model: Model, options: SegmentOptions, batch: BatchOp
     t0 = time.perf_counter()
     result = FileResult(job.input, job.ply, "ok")
     try:
-        scan = read_scan(job.input, fields=batch.fields)
+        scan = read_scan(job.input, fmt=batch.fmt, fields=batch.fields)
         result.points = scan.num_points
         for name, values in scan.extra.items():  # a field the PLY output cannot hold: said before the network runs
             storable(values[:0], name, "PLY")
@@ -517,9 +547,10 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
     own = None
     reporter.start(jobs)
     try:
+        current = {"sha256": model.sha256, "settings": options.resolved(model) | {"color_by": batch.color_by}}
         for job in jobs:
             if job.done() and not batch.overwrite:
-                results[job.index] = _existing(job)
+                results[job.index] = _existing(job, current)
                 reporter.file_done(job, results[job.index])
             else:
                 todo.append(job)
