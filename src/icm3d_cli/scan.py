@@ -6,6 +6,9 @@ Layouts (N = number of points, always in the order of the source file):
 - ``xyz``: ``(N, 3)`` float32 or float64, metres. Kept in the source's precision; processing code
   calls :meth:`Scan.local_xyz` to work in float32 relative to :attr:`Scan.origin`.
 - ``rgb``: ``(N, 3)`` uint8 or ``None``.
+- ``rgb_stored``: ``(N, 3)`` the colours as the file stored them where ``rgb`` cannot hold them
+  exactly (16-bit, as LAS and many PLY files keep them; 0-1 floats), so writers give them back
+  as they were; ``None`` otherwise (and whenever ``rgb`` is ``None``).
 - ``semantic``: ``(N,)`` int32 class index, ``-1`` = unknown/ignored, or ``None``.
 - ``instance``: ``(N,)`` int32, ``0`` = no instance, ``1..K``, or ``None``.
 - ``extra``: any other per-point fields, name -> ``(N,)`` or ``(N, k)`` array, carried through untouched.
@@ -38,6 +41,7 @@ class Scan:
     field_sources: dict[str, str] = field(default_factory=dict)
     organised: tuple[int, int] | None = None
     units: tuple[str, float] | None = None
+    rgb_stored: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.xyz)
@@ -58,6 +62,8 @@ class Scan:
         out: dict[str, np.ndarray] = {}
         if self.rgb is not None:
             out["rgb"] = self.rgb
+        if self.rgb_stored is not None:
+            out["rgb_stored"] = self.rgb_stored
         if self.semantic is not None:
             out["semantic"] = self.semantic
         if self.instance is not None:
@@ -94,6 +100,7 @@ class Scan:
             self,
             xyz=self.xyz[index],
             rgb=pick(self.rgb),
+            rgb_stored=pick(self.rgb_stored),
             semantic=pick(self.semantic),
             instance=pick(self.instance),
             extra={k: v[index] for k, v in self.extra.items()},

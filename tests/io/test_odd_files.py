@@ -10,6 +10,7 @@ import pytest
 
 from icm3d_cli.errors import InputError
 from icm3d_cli.io import read_scan, write_scan
+from icm3d_cli.scan import Scan
 
 
 def test_npy_arrays_that_are_no_point_table_are_refused_by_what_they_are(tmp_path):
@@ -162,3 +163,27 @@ def test_class_lists_are_read_one_way_everywhere(tmp_path):
     (tmp_path / "c.txt").write_text("chair\nchair\n")
     with pytest.raises(InputError, match="names chair twice"):
         read_class_list(tmp_path / "c.txt")
+
+
+def test_16_bit_colours_come_back_as_the_file_stored_them(tmp_path):
+    """A 16-bit PLY's colours: the network's are uint8, the written file's the 16-bit originals
+    (segment's X.icm3d.ply kept only 8 bits of them); PCD packs 8 bits, scaled down."""
+    from plyfile import PlyData, PlyElement
+
+    n = 100
+    rows = np.zeros(n, [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u2"), ("green", "u2"), ("blue", "u2")])
+    rng = np.random.default_rng(9)
+    rows["x"] = rng.random(n)
+    colours = rng.integers(0, 65536, (n, 3)).astype(np.uint16)
+    rows["red"], rows["green"], rows["blue"] = colours.T
+    PlyData([PlyElement.describe(rows, "vertex")]).write(str(tmp_path / "deep.ply"))
+    scan = read_scan(tmp_path / "deep.ply")
+    assert np.array_equal(scan.rgb, (colours >> 8).astype(np.uint8)) and np.array_equal(scan.rgb_stored, colours)
+    write_scan(tmp_path / "copy.ply", scan.subset(np.arange(n) < 50))
+    back = PlyData.read(str(tmp_path / "copy.ply"))["vertex"]
+    assert back["red"].dtype == np.uint16 and np.array_equal(np.c_[back["red"], back["green"], back["blue"]], colours[:50])
+    write_scan(tmp_path / "copy.pcd", scan)
+    assert np.array_equal(read_scan(tmp_path / "copy.pcd").rgb, scan.rgb)
+    eight = Scan(xyz=rng.random((n, 3)), rgb=rng.integers(0, 256, (n, 3)).astype(np.uint8))
+    write_scan(tmp_path / "eight.ply", eight)
+    assert read_scan(tmp_path / "eight.ply").rgb_stored is None  # uint8 colours need no copy

@@ -568,7 +568,9 @@ def write_las(cloud: Labelled, out: Path, overwrite: bool, label_map: Mapping[st
         if name not in standard:
             las[name] = np.ones(scan.num_points, np.uint8)
     if scan.rgb is not None:
-        rgb16 = source_las_colours(source_path, scan.rgb) if source_path is not None else None
+        rgb16 = las_colours(scan.rgb_stored)  # the labelled file's own 16-bit colours
+        if rgb16 is None and source_path is not None:
+            rgb16 = source_las_colours(source_path, scan.rgb)
         if rgb16 is None:
             rgb16 = scan.rgb.astype(np.uint16) * 257
         las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
@@ -636,6 +638,16 @@ def source_las_header(cloud: Labelled):
         if header.point_count == cloud.scan.num_points:
             return path, header
     return None
+
+
+def las_colours(stored: np.ndarray | None) -> np.ndarray | None:
+    """A cloud's stored colours (``Scan.rgb_stored``) as LAS's 16-bit ones, where they are
+    integers of 16 bits (as LAS and a segment output of a LAS scan hold them); else None."""
+    if stored is None or stored.dtype.kind not in "iu":
+        return None
+    if len(stored) and (stored.min() < 0 or stored.max() > 65535):
+        return None
+    return stored.astype(np.uint16)
 
 
 def source_las_colours(path: Path, rgb: np.ndarray) -> np.ndarray | None:

@@ -223,11 +223,13 @@ def scan_from_columns(
         raise InputError("the cloud has no points", path)
 
     sources: dict[str, str] = {}
-    rgb = None
+    rgb = stored = None
     for triple in COLOUR_TRIPLES:
         names = [_find(columns, (n,)) for n in triple]
         if all(names):
-            rgb = to_uint8_colours(np.stack([columns.pop(n) for n in names], axis=1))  # type: ignore[arg-type]
+            stored = np.stack([columns.pop(n) for n in names], axis=1)  # type: ignore[arg-type]
+            rgb = to_uint8_colours(stored)
+            stored = None if stored.dtype == np.uint8 or np.array_equal(rgb, stored) else stored.astype(stored.dtype.newbyteorder("="))
             sources["rgb"] = ",".join(names)  # type: ignore[arg-type]
             break
 
@@ -254,6 +256,7 @@ def scan_from_columns(
     return Scan(
         xyz=xyz,
         rgb=rgb,
+        rgb_stored=stored,
         semantic=labels.get("semantic"),
         instance=labels.get("instance"),
         extra=columns,
@@ -274,7 +277,8 @@ def label_output_name(scan: Scan, kind: str) -> str:
 
 
 def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict[str, np.ndarray]:
-    """The ordered 1-D columns to write: x, y, z (source precision), red/green/blue (uint8), the
+    """The ordered 1-D columns to write: x, y, z (source precision), red/green/blue (as the source
+    stored them: ``Scan.rgb_stored`` where it is there, 16-bit say, else uint8), the
     scan's own labels (under :func:`label_output_name`), its extra fields, then — with a segmentation —
     ``instance`` (int32), ``semantic`` (int32), ``score`` (float32).
 
@@ -292,7 +296,9 @@ def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict
 
     out["x"], out["y"], out["z"] = scan.xyz[:, 0], scan.xyz[:, 1], scan.xyz[:, 2]
     if scan.rgb is not None:
-        out["red"], out["green"], out["blue"] = (scan.rgb[:, i].astype(np.uint8) for i in range(3))
+        colours = scan.rgb if scan.rgb_stored is None else scan.rgb_stored
+        out["red"], out["green"], out["blue"] = (colours[:, i] if scan.rgb_stored is not None
+                                                 else colours[:, i].astype(np.uint8) for i in range(3))
     for kind in LABEL_KINDS:
         values = getattr(scan, kind)
         if values is not None:

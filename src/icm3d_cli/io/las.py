@@ -1,7 +1,8 @@
 """LAS / LAZ through laspy (the optional ``las`` extra: ``pip install 'icm3d[las]'``).
 
 Coordinates are the scaled float64 values (georeferenced data keeps its centimetres). Colours are
-16-bit in LAS and become uint8. ``classification`` is kept as an ordinary field (ASPRS codes are
+16-bit in LAS: the network takes them as uint8, and the 16-bit values are kept
+(``Scan.rgb_stored``) for the outputs. ``classification`` is kept as an ordinary field (ASPRS codes are
 not our class indices); make it the label with ``--fields semantic=classification``. Extra-bytes
 dimensions named ``instance``/``semantic`` are read as labels.
 """

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from icm3d_cli.errors import InputError
-from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable
+from icm3d_cli.io.fields import FieldMap, scalar_columns, scan_from_columns, storable, to_uint8_colours
 from icm3d_cli.io.numbers import number_rows, whole_numbers, write_rows
 from icm3d_cli.scan import Scan
 
@@ -311,7 +311,8 @@ def pcd_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if all(k in cols for k in NORMAL_NAMES):
         out.update({k: cols.pop(k) for k in NORMAL_NAMES})
     if all(k in cols for k in ("red", "green", "blue")):
-        r, g, b = (np.clip(cols.pop(k), 0, 255).astype(np.uint32) for k in ("red", "green", "blue"))
+        rgb = np.stack([cols.pop(k) for k in ("red", "green", "blue")], axis=1)
+        r, g, b = to_uint8_colours(rgb).astype(np.uint32).T  # PCL packs 8 bits a channel (16-bit scaled down)
         out["rgb"] = (r << 16) | (g << 8) | b
     out.update(cols)
     return out

@@ -257,8 +257,10 @@ def coloured_scan(scan: Scan, segmentation: Segmentation, color_by: str) -> Scan
     labels = segmentation.instance if color_by == "instance" else segmentation.semantic.astype(np.int64) + 1
     extra = dict(scan.extra)
     if scan.rgb is not None:
-        extra = {**{f"input_{c}": scan.rgb[:, i].copy() for i, c in enumerate(("red", "green", "blue"))}, **extra}
-    return replace(scan, rgb=label_colours(labels), extra=extra, field_sources={k: v for k, v in scan.field_sources.items() if k != "rgb"})
+        own = scan.rgb if scan.rgb_stored is None else scan.rgb_stored  # as the file stored them
+        extra = {**{f"input_{c}": own[:, i].copy() for i, c in enumerate(("red", "green", "blue"))}, **extra}
+    return replace(scan, rgb=label_colours(labels), rgb_stored=None, extra=extra,
+                   field_sources={k: v for k, v in scan.field_sources.items() if k != "rgb"})
 
 
 def _existing(job: Job, current: Mapping[str, Any] | None = None) -> FileResult:
