@@ -100,12 +100,20 @@ class Scan:
             self,
             xyz=self.xyz[index],
             rgb=pick(self.rgb),
-            rgb_stored=pick(self.rgb_stored),
+            rgb_stored=_stored_subset(pick(self.rgb_stored)),
             semantic=pick(self.semantic),
             instance=pick(self.instance),
             extra={k: v[index] for k, v in self.extra.items()},
             organised=None,
         )
+
+
+def _stored_subset(stored: np.ndarray | None) -> np.ndarray | None:
+    """A subset's stored colours, unless they are integers that all fit 8 bits: read back, those
+    would pass for 8-bit colours (256 times too bright), so the subset keeps ``rgb`` alone."""
+    if stored is not None and stored.dtype.kind in "iu" and (not stored.size or stored.max() <= 255):
+        return None
+    return stored
 
 
 @dataclass(frozen=True)

@@ -538,7 +538,7 @@ def test_format_reruns_of_another_model_strides_and_hidden_folders(tmp_path):
     same = run("segment", tmp_path / "noext", "--format", "ply", "-o", tmp_path / "o")
     assert same.exit_code == 0 and "made with" not in same.stderr and "skipped" in same.stderr
     tiny = run("segment", src, "--stride", "0.0005", "-o", tmp_path / "t")
-    assert tiny.exit_code == 2 and "--stride 0.0005 m" in tiny.stderr and "units" not in tiny.stderr
+    assert tiny.exit_code == 2 and "a stride of 0.0005 m (--stride" in tiny.stderr and "units" not in tiny.stderr
     wide = run("segment", src, "--stride", "2", "-o", tmp_path / "w")
     assert wide.exit_code == 2 and "larger than the block size" in wide.stderr and not (tmp_path / "w").exists()
     nested = tmp_path / "tree"
@@ -573,3 +573,23 @@ def test_the_api_takes_one_path_a_direction_as_numbers_and_names_misplaced_optio
         api.segment(xyz.astype(complex))
     with pytest.raises(InputError, match="rgb must hold numbers"):
         api.segment(xyz, np.full((500, 3), "a"))
+
+
+def test_a_bad_stride_leaves_an_earlier_summary_and_models_and_directions_from_scripts(tmp_path, monkeypatch):
+    from icm3d_cli import api
+    from icm3d_cli.errors import UsageError
+    from icm3d_cli.pipeline.models import resolve_model
+    from icm3d_cli.pipeline.segment import SegmentOptions
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    scan_file(scans / "a.ply"), scan_file(scans / "b.ply", 1)
+    assert run("--threads", "1", "segment", scans, "--block-workers", "0").exit_code == 0
+    before = (scans / "summary.json").read_bytes()
+    with pytest.raises(UsageError, match="larger than the block size"):
+        api.segment_files(scans, options=SegmentOptions(block_size=1.0, stride=2.0))
+    assert (scans / "summary.json").read_bytes() == before
+    assert SegmentOptions(up=(0, -1, 0)).up == "0.0,-1.0,0.0"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "indoor-synthetic").write_text("a file named like the model")
+    assert resolve_model("indoor-synthetic").is_dir()

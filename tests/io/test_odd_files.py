@@ -187,3 +187,28 @@ def test_16_bit_colours_come_back_as_the_file_stored_them(tmp_path):
     eight = Scan(xyz=rng.random((n, 3)), rgb=rng.integers(0, 256, (n, 3)).astype(np.uint8))
     write_scan(tmp_path / "eight.ply", eight)
     assert read_scan(tmp_path / "eight.ply").rgb_stored is None  # uint8 colours need no copy
+
+
+def test_stored_colours_follow_the_scan_they_belong_to(tmp_path):
+    """A recoloured copy writes its own colours; a subset whose 16-bit colours all fit 8 bits
+    keeps rgb alone (read back, they would pass for 8-bit ones); 16-bit text colours are kept
+    as uint16, not as doubles."""
+    from dataclasses import replace
+
+    from plyfile import PlyData
+
+    n = 40
+    rng = np.random.default_rng(10)
+    colours = np.where(np.arange(n)[:, None] < 20, 200, 60000) * np.ones((1, 3), np.int64)
+    rows = "\n".join(f"{x:.3f},{y:.3f},{z:.3f},{r},{g},{b}" for (x, y, z), (r, g, b) in zip(rng.random((n, 3)), colours))
+    (tmp_path / "deep.csv").write_text("x,y,z,red,green,blue\n" + rows + "\n")
+    scan = read_scan(tmp_path / "deep.csv")
+    assert scan.rgb_stored.dtype == np.uint16
+    write_scan(tmp_path / "deep.ply", scan)
+    assert PlyData.read(str(tmp_path / "deep.ply"))["vertex"]["red"].dtype == np.uint16
+    write_scan(tmp_path / "zero.ply", replace(scan, rgb=np.zeros((n, 3), np.uint8)))
+    assert (read_scan(tmp_path / "zero.ply").rgb == 0).all()
+    dark = scan.subset(np.arange(n) < 20)
+    assert dark.rgb_stored is None
+    write_scan(tmp_path / "dark.ply", dark)
+    assert np.array_equal(read_scan(tmp_path / "dark.ply").rgb, scan.rgb[:20])

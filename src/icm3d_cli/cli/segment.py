@@ -77,7 +77,7 @@ def segment(
     nms_iou: Annotated[float | None, typer.Option("--nms-iou", help="Mask IoU above which NMS drops the weaker instance (default: the model's: 0.2 for indoor-synthetic, 0.3 for scannet-dev).")] = None,
     min_points: Annotated[int | None, typer.Option("--min-points", help="Drop block instances of fewer network points (voxels) (default: the model's).")] = None,
     scan_min_points: Annotated[int | None, typer.Option("--scan-min-points", help="Drop merged instances of fewer network points (voxels); 0: --min-points (default: the model's, 100 for indoor-synthetic).")] = None,
-    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the shipped models, scaled with --block-size).")] = None,
+    voxel_size: Annotated[float | None, typer.Option("--voxel-size", help="Thin the scan to one point per cube of this edge (metres) for the network; 0 keeps all (default: the model's, 4 cm for the room models, 5 mm for tabletop-synthetic, scaled with --block-size).")] = None,
     color_by: Annotated[str, typer.Option("--color-by", help="Recolour the output for viewers: instance, semantic or none (original colours kept as input_red/green/blue).")] = "none",
     preview: Annotated[bool, typer.Option("--preview", help="Also write X.icm3d.png: top and oblique views coloured by instance.")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Files processed in parallel (processes; threads split between them).")] = 1,

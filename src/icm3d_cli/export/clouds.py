@@ -26,7 +26,8 @@ Formats (output names for an input ``X.icm3d.ply`` or ``X.<ext>``, under the out
 - ``las``: ``X.las``, LAS 1.4 point format 7 (rgb; 6 for a cloud without colours, 8 with
   ``nir``); ``laz``: the same as ``X.laz``, compressed. A labelled LAS/LAZ file, or a scan
   segmented from a LAS/LAZ file that is still there, keeps that file's scales, offsets and coordinate system records (WKT or GeoTIFF
-  keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them; otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
+  keys), and its 16-bit colours where the labelled cloud's 8-bit ones came from them (a
+  labelled cloud that holds 16-bit colours itself gives those); otherwise coordinates are stored at 0.1 mm, or as fine as 32-bit integers allow over
   the cloud's extent. Classification from
   the semantic class: ``--label-map`` (name or index -> code), else the documented default
   64 + class index (the user-definable range), 1 (unclassified) for -1. Extra-bytes dimensions

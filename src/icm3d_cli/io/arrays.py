@@ -136,7 +136,8 @@ def _organised(value: np.ndarray | None) -> tuple[int, int] | None:
 
 def write_npz(path: Path, columns: dict[str, np.ndarray], class_names: list[str] | None = None,
               organised: tuple[int, int] | None = None) -> None:
-    """Compressed NPZ: ``xyz`` (source precision), ``rgb`` uint8, every other column by name, and
+    """Compressed NPZ: ``xyz`` (source precision), ``rgb`` (as stored: uint8, or the source's
+    16-bit or float colours), every other column by name, and
     an organised cloud's ``organised`` (width, height)."""
     cols = dict(columns)
     arrays: dict[str, np.ndarray] = {"xyz": np.stack([cols.pop("x"), cols.pop("y"), cols.pop("z")], axis=1)}

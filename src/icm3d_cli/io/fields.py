@@ -146,6 +146,18 @@ def _resolve_override(columns: Mapping[str, np.ndarray], name: str, kind: str, p
     raise InputError(f"--fields {kind}={name}: no such field (other fields: {others}){hint}", path)
 
 
+def stored_colours(values: np.ndarray) -> np.ndarray:
+    """Colours to keep as the file stored them (``Scan.rgb_stored``), in the narrowest type that
+    holds them: whole numbers of 16 bits as uint16 (text files parse them as float64), other
+    floats as float32, native byte order."""
+    if values.dtype.kind == "f" and values.size and np.isfinite(values).all() and values.min() >= 0 \
+            and values.max() <= 65535 and np.array_equal(values, np.floor(values)):
+        return values.astype(np.uint16)
+    if values.dtype.kind == "f":
+        return values.astype(np.float32)
+    return values.astype(values.dtype.newbyteorder("="), copy=False)
+
+
 def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
     """Colours of any common encoding as uint8 0-255: uint8 as is, 16-bit scaled down (unless all
     values already fit 8 bits; whole-number floats too, as text files hold them), floats in 0-1
@@ -229,7 +241,7 @@ def scan_from_columns(
         if all(names):
             stored = np.stack([columns.pop(n) for n in names], axis=1)  # type: ignore[arg-type]
             rgb = to_uint8_colours(stored)
-            stored = None if stored.dtype == np.uint8 or np.array_equal(rgb, stored) else stored.astype(stored.dtype.newbyteorder("="))
+            stored = None if stored.dtype == np.uint8 or np.array_equal(rgb, stored) else stored_colours(stored)
             sources["rgb"] = ",".join(names)  # type: ignore[arg-type]
             break
 
@@ -296,8 +308,11 @@ def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict
 
     out["x"], out["y"], out["z"] = scan.xyz[:, 0], scan.xyz[:, 1], scan.xyz[:, 2]
     if scan.rgb is not None:
-        colours = scan.rgb if scan.rgb_stored is None else scan.rgb_stored
-        out["red"], out["green"], out["blue"] = (colours[:, i] if scan.rgb_stored is not None
+        stored = scan.rgb_stored
+        if stored is not None and not np.array_equal(to_uint8_colours(stored), scan.rgb):
+            stored = None  # rgb was replaced (a caller's recolouring): its colours are the ones to write
+        colours = scan.rgb if stored is None else stored
+        out["red"], out["green"], out["blue"] = (colours[:, i] if stored is not None
                                                  else colours[:, i].astype(np.uint8) for i in range(3))
     for kind in LABEL_KINDS:
         values = getattr(scan, kind)

@@ -271,7 +271,7 @@ def evaluate_model(model, spec: str, split: str = "all", synthetic_seed: int = 9
     for k, ref in enumerate(scenes):
         scan = ref.load()
         if drop_colour:
-            scan = replace(scan, rgb=None)
+            scan = replace(scan, rgb=None, rgb_stored=None)
         seg, _ = segment_scan(scan, model, options or SegmentOptions(), workers=workers)
         evals.append(EvalScan(scan.instance, scan.semantic, seg.instance, lut[seg.semantic], seg.score, name=ref.name))
         names.append(ref.name)

@@ -43,10 +43,10 @@ def resolve_model(name_or_path: str | os.PathLike[str], option: str = "-m") -> P
     direct = Path(text).expanduser()
     if direct.is_dir():
         return direct
-    if direct.is_file():  # model.safetensors or config.json: the folder is the model
-        raise ModelError(f"{text!r} is a file: give the model folder that holds it ({direct.parent})")
     roots = [Path(p) for p in os.environ.get(MODELS_ENV, "").split(os.pathsep) if p] + [shipped_models_dir()]
     path_like = "/" in text or os.sep in text  # a path, typed with either separator on Windows
+    if direct.is_file() and (path_like or not any((root / text).is_dir() for root in roots)):
+        raise ModelError(f"{text!r} is a file: give the model folder that holds it ({direct.parent})")
     if not path_like:
         for root in roots:
             if (root / text).is_dir():
@@ -66,6 +66,7 @@ def resolve_device(device: str) -> "torch.device":
     is none of auto, cpu, cuda, cuda:N, is a usage error."""
     import torch
 
+    device = str(device)  # a torch.device from a script, too
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device != "cpu" and not re.fullmatch(r"cuda(:\d+)?", str(device)):

@@ -85,9 +85,6 @@ class SegmentOptions:
             elsewhere = {"precision": "api.load_model", "device": "api.load_model", "color_by": "BatchOptions"}
             where = f" ({unknown[0]} is an option of {elsewhere[unknown[0]]})" if unknown[0] in elsewhere else ""
             raise UsageError(f"unknown segment option {unknown[0]!r}{where}; the options are: {', '.join(known)}")
-        up = options.get("up")
-        if up is not None and not isinstance(up, str) and np.ndim(up) == 1:  # (0, -1, 0): a direction
-            options["up"] = ",".join(repr(float(v)) for v in np.asarray(up, dtype=np.float64))
         return cls(**options)
 
     def __post_init__(self) -> None:
@@ -96,6 +93,9 @@ class SegmentOptions:
             if value is None and f.default is None:
                 continue
             if f.name == "up":
+                if not isinstance(value, str) and np.ndim(value) == 1:  # (0, -1, 0) from a script: a direction
+                    value = ",".join(repr(float(v)) for v in np.asarray(value, dtype=np.float64))
+                    object.__setattr__(self, "up", value)
                 up_rotation(value)  # a usage error unless an axis name or a direction
                 continue
             if f.name == "pad_blocks":
@@ -413,7 +413,7 @@ def check_area(xyz: np.ndarray, blocks: BlockConfig, metres: bool = False, model
     if windows(extent, blocks.stride) <= MAX_WINDOWS:
         return
     if model_stride is not None and blocks.stride < model_stride and windows(extent, model_stride) <= MAX_WINDOWS:
-        raise UsageError(f"--stride {blocks.stride:g} m (--block-size {blocks.block_size:g} m) would tile this "
+        raise UsageError(f"a stride of {blocks.stride:g} m (--stride, or --block-size {blocks.block_size:g} m) would tile this "
                          f"{extent[0]:,.1f} x {extent[1]:,.1f} m scan in about {windows(extent, blocks.stride):,.0f} "
                          f"windows, more than the {MAX_WINDOWS:,} one run takes; the model's stride is {model_stride:g} m")
 

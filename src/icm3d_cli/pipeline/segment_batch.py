@@ -544,12 +544,14 @@ def run_batch(inputs: Sequence[str | Path], model: Model, options: SegmentOption
     summary = summary_path(inputs, jobs, batch.out_dir)
     if summary is not None and summary.is_dir():  # said before any work, as for the outputs
         raise UsageError("is a folder; name the file to write", summary)
+    # the settings as used (a --stride above the block size fails here, before any file and
+    # before the summary of an earlier run could be rewritten)
+    current = {"sha256": model.sha256, "settings": options.resolved(model) | {"color_by": batch.color_by}}
     results: dict[int, FileResult] = {}
     todo = []
     own = None
     reporter.start(jobs)
     try:
-        current = {"sha256": model.sha256, "settings": options.resolved(model) | {"color_by": batch.color_by}}
         for job in jobs:
             if job.done() and not batch.overwrite:
                 results[job.index] = _existing(job, current)
