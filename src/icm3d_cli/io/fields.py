@@ -158,10 +158,10 @@ def stored_colours(values: np.ndarray) -> np.ndarray:
     return values.astype(values.dtype.newbyteorder("="), copy=False)
 
 
-def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
+def to_uint8_colours(rgb: np.ndarray, quiet: bool = False) -> np.ndarray:
     """Colours of any common encoding as uint8 0-255: uint8 as is, 16-bit scaled down (unless all
     values already fit 8 bits; whole-number floats too, as text files hold them), floats in 0-1
-    scaled up, other floats clipped to 0-255 (warned)."""
+    scaled up, other floats clipped to 0-255 (warned, unless ``quiet``: said when read)."""
     if rgb.dtype == np.uint8:
         return rgb
     if np.issubdtype(rgb.dtype, np.integer):
@@ -171,14 +171,15 @@ def to_uint8_colours(rgb: np.ndarray) -> np.ndarray:
     values = rgb.astype(np.float64)
     bad = int((~np.isfinite(values) | (values < 0)).sum())
     if bad:
-        log.warning("%d colour values are non-finite or negative; they are read as 0", bad)
+        if not quiet:
+            log.warning("%d colour values are non-finite or negative; they are read as 0", bad)
         values = np.where(np.isfinite(values), values, 0.0)
     top = float(values.max()) if values.size else 0.0
     if top <= 1.0:
         values = values * 255.0
     elif top > 255.0 and top <= 65535.0 and np.array_equal(values, np.floor(values)):  # 16-bit, as text (PDAL's CSV)
         return (np.clip(values, 0, 65535).astype(np.uint32) >> 8).astype(np.uint8)
-    elif top > 255.0:
+    elif top > 255.0 and not quiet:
         log.warning("colour values reach %g, beyond 0-255 and not 16-bit whole numbers: clipped to 255", top)
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
 
@@ -309,7 +310,7 @@ def output_columns(scan: Scan, segmentation: Segmentation | None = None) -> dict
     out["x"], out["y"], out["z"] = scan.xyz[:, 0], scan.xyz[:, 1], scan.xyz[:, 2]
     if scan.rgb is not None:
         stored = scan.rgb_stored
-        if stored is not None and not np.array_equal(to_uint8_colours(stored), scan.rgb):
+        if stored is not None and not np.array_equal(to_uint8_colours(stored, quiet=True), scan.rgb):
             stored = None  # rgb was replaced (a caller's recolouring): its colours are the ones to write
         colours = scan.rgb if stored is None else stored
         out["red"], out["green"], out["blue"] = (colours[:, i] if stored is not None

@@ -312,7 +312,7 @@ def pcd_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out.update({k: cols.pop(k) for k in NORMAL_NAMES})
     if all(k in cols for k in ("red", "green", "blue")):
         rgb = np.stack([cols.pop(k) for k in ("red", "green", "blue")], axis=1)
-        r, g, b = to_uint8_colours(rgb).astype(np.uint32).T  # PCL packs 8 bits a channel (16-bit scaled down)
+        r, g, b = to_uint8_colours(rgb, quiet=True).astype(np.uint32).T  # PCL packs 8 bits a channel (16-bit scaled down)
         out["rgb"] = (r << 16) | (g << 8) | b
     out.update(cols)
     return out
