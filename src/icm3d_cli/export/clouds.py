@@ -346,9 +346,9 @@ def las_codes(class_names: Sequence[str], label_map: Mapping[str, str] | None) -
     for k, name in enumerate(class_names):
         value = _lookup(label_map, k, name) if label_map is not None else None
         codes[k] = _int(value, f"label map value for {name!r}") if value is not None else LAS_USER_BASE + k
+    mapped = {k for k, n in enumerate(class_names) if label_map is not None and _lookup(label_map, k, n) is not None}
     bad = sorted({int(c) for c in codes if not 0 <= c <= 255})
-    if bad and label_map is not None and any(_lookup(label_map, k, n) is not None and not 0 <= codes[k] <= 255
-                                             for k, n in enumerate(class_names)):
+    if any(not 0 <= codes[k] <= 255 for k in mapped):
         raise UsageError(f"--label-map gives LAS classification codes outside 0..255: {', '.join(map(str, bad))}")
     if bad:
         raise UsageError(f"LAS classification codes must lie in 0..255, and the {len(class_names)} classes' default "
@@ -841,22 +841,20 @@ def export_files(inputs: Sequence[str | Path], to: str, out_dir: Path | None = N
     return out
 
 
-SEGMENT_OUTPUT_SUFFIX = ".icm3d.ply"
-
-
 def expand_labelled(inputs: Sequence[str | Path]) -> list[Path]:
     """Files as given; folders give their ``*.icm3d.ply`` files (segment's outputs: not the
     ``X.icm3d.<ext>`` of earlier exports, which would be exported again over their own names)."""
-    from icm3d_cli.pipeline.batch import expand_inputs
+    from icm3d_cli.pipeline.batch import OUTPUT_MARKER, expand_inputs
 
+    outputs = OUTPUT_MARKER + "ply"  # what segment writes
     found: list[Path] = []
     for item in inputs:
         if Path(str(item)).is_dir():
             found.extend(p for p in sorted(Path(str(item)).iterdir())
-                         if p.is_file() and p.name.lower().endswith(SEGMENT_OUTPUT_SUFFIX))
+                         if p.is_file() and p.name.lower().endswith(outputs))
         else:
             found.extend(expand_inputs([item]))
     if not found:
-        raise InputError(f"no labelled clouds found (a folder gives segment's *{SEGMENT_OUTPUT_SUFFIX} outputs; "
+        raise InputError(f"no labelled clouds found (a folder gives segment's *{outputs} outputs; "
                          "name other labelled files themselves)", ", ".join(map(str, inputs)))
     return found

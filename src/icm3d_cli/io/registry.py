@@ -44,13 +44,17 @@ def _reader(fmt: str) -> Callable[[Path, FieldMap | None], Scan]:
     return reader
 
 
+def known_format(fmt: str) -> str:
+    """``fmt`` (``--format``) as a format name, lower case; a usage error if it names none."""
+    if fmt.lower() not in FORMATS:
+        raise UsageError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
+    return fmt.lower()
+
+
 def format_of(path: Path, fmt: str | None = None) -> str:
     """The format name for ``path``: ``fmt`` if given, else by suffix (case-insensitive)."""
     if fmt:
-        fmt = fmt.lower()
-        if fmt not in FORMATS:
-            raise UsageError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-        return fmt
+        return known_format(fmt)
     suffix = path.suffix.lower()
     for name, suffixes in FORMATS.items():
         if suffix in suffixes:

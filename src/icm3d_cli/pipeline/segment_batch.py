@@ -91,10 +91,9 @@ class BatchOptions:
         if self.block_workers < 0:
             raise UsageError(f"--block-workers must be at least 0, got {self.block_workers}")
         if self.fmt is not None:
-            from icm3d_cli.io.registry import FORMATS
+            from icm3d_cli.io.registry import known_format
 
-            if self.fmt.lower() not in FORMATS:
-                raise UsageError(f"--format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
+            known_format(self.fmt)  # a usage error before any file is read
 
 
 @dataclass
